@@ -70,7 +70,7 @@ impl Pattern {
 /// `(-1)^{popcount(k & p)}` as ±1: the value of natural-order pattern `k` at flat pixel `p`.
 #[inline]
 pub fn walsh_sign(k: usize, p: usize) -> i8 {
-    if (k & p).count_ones() % 2 == 0 {
+    if (k & p).count_ones().is_multiple_of(2) {
         1
     } else {
         -1
@@ -116,13 +116,13 @@ impl BitMask {
         let low_k = k & 63;
         let mut low_pattern = 0u64;
         for b in 0..64usize.min(n * n) {
-            if (low_k & b).count_ones() % 2 == 0 {
+            if (low_k & b).count_ones().is_multiple_of(2) {
                 low_pattern |= 1 << b;
             }
         }
         let valid = if n * n < 64 { (1u64 << (n * n)) - 1 } else { u64::MAX };
         for (w, word) in mask.words.iter_mut().enumerate() {
-            let high_even = ((k & !63) & (w << 6)).count_ones() % 2 == 0;
+            let high_even = ((k & !63) & (w << 6)).count_ones().is_multiple_of(2);
             let even = if high_even { low_pattern } else { !low_pattern };
             *word = (if want_even { even } else { !even }) & valid;
         }
