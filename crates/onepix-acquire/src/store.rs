@@ -1,0 +1,801 @@
+//! The run store: one directory per run under a data directory.
+//!
+//! ```text
+//! <data_dir>/<run id>/run.json          plan, devices, versions, timestamps, state, end reason, counts, results
+//!                     samples.raw       every sample delivered, appended per batch (see [`crate::raw`])
+//!                     measurements.npy  M×2 float64 [I⁺, I⁻] rows in acquisition order (I⁻ NaN single-ended)
+//!                     image.npy/.tiff/.png   the (zero-filled, if partial) reconstruction
+//!                     frames/frame-NNNNNN.npy, frames/measurements-NNNNNN.npy   per complete frame, repeats > 1
+//! ```
+//!
+//! Run ids are `YYYYMMDDtHHMMSSz-CCCC` (UTC, then a counter), so they sort by creation time and
+//! contain only `[0-9a-z-]`; every id from outside is checked against that alphabet before it
+//! touches a path. Whole files are written atomically; `run.json` is rewritten at every state
+//! change. One process owns a data directory at a time: [`RunStore::recover`] assumes any run not
+//! in a final state belongs to a process that died.
+
+use crate::files::{FileError, WriteFaults, Writer};
+use crate::plan::{Plan, ValidatedPlan};
+use crate::raw::{self, RawError, RawRecord, RawWriter};
+use onepix_core::reconstruct::{reconstruct_into, Capture};
+use onepix_core::{DetectorInfo, ModulatorInfo, Polarity};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+/// File name of a run's metadata.
+pub const RUN_JSON: &str = "run.json";
+/// File name of a run's measurements.
+pub const MEASUREMENTS_NPY: &str = "measurements.npy";
+
+/// A validated run id: non-empty, at most 64 characters of `[0-9a-z-]`.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct RunId(String);
+
+impl RunId {
+    /// Check `id` and wrap it.
+    pub fn parse(id: &str) -> Result<Self, StoreError> {
+        let ok = !id.is_empty()
+            && id.len() <= 64
+            && !id.starts_with('-')
+            && id
+                .bytes()
+                .all(|b| b.is_ascii_digit() || b.is_ascii_lowercase() || b == b'-');
+        if ok {
+            Ok(Self(id.to_owned()))
+        } else {
+            Err(StoreError::InvalidId {
+                id: id.chars().take(80).collect(),
+            })
+        }
+    }
+
+    /// The id as text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl TryFrom<String> for RunId {
+    type Error = StoreError;
+    fn try_from(s: String) -> Result<Self, StoreError> {
+        RunId::parse(&s)
+    }
+}
+
+impl From<RunId> for String {
+    fn from(id: RunId) -> String {
+        id.0
+    }
+}
+
+impl fmt::Display for RunId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// A run's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunState {
+    /// Created, not started.
+    Queued,
+    /// Acquiring.
+    Running,
+    /// Held at a batch boundary.
+    Paused,
+    /// Ended with a valid result: all patterns (`Finished`) or a partial one (`Stopped`).
+    Completed,
+    /// Ended by an error.
+    Failed,
+    /// Aborted by the user; the raw samples are kept, no result files are written.
+    Cancelled,
+    /// Found unfinished at start-up: the process that ran it died.
+    Interrupted,
+}
+
+impl RunState {
+    /// Whether the run has ended (and may be deleted).
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            Self::Completed | Self::Failed | Self::Cancelled | Self::Interrupted
+        )
+    }
+
+    /// The lower-case name used in run.json.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Paused => "paused",
+            Self::Completed => "completed",
+            Self::Failed => "failed",
+            Self::Cancelled => "cancelled",
+            Self::Interrupted => "interrupted",
+        }
+    }
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EndReason {
+    /// Every pattern of every frame was measured.
+    Finished,
+    /// `stop()`: the current batch was finished and the partial result kept.
+    Stopped,
+    /// `abort()`: the batch in flight was abandoned.
+    Aborted,
+    /// An error ended the run.
+    Error {
+        /// What failed, for a human.
+        message: String,
+    },
+    /// The process died while the run was in `previous_state`.
+    Interrupted {
+        /// The state recorded before the crash.
+        previous_state: RunState,
+    },
+}
+
+/// Counters of a run, updated per batch.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Binary patterns the plan projects in total.
+    pub patterns_total: u64,
+    /// Binary patterns measured in accepted batches.
+    pub patterns_done: u64,
+    /// Walsh–Hadamard patterns per frame (M).
+    pub walsh_per_frame: u64,
+    /// Frames completed.
+    pub frames_done: u64,
+    /// Batches accepted.
+    pub batches_done: u64,
+    /// Batch attempts retried.
+    pub batches_retried: u64,
+    /// Samples delivered by the detector (all attempts, duplicates included).
+    pub samples_received: u64,
+    /// Samples missing when an attempt ended (gaps in the sequence numbers).
+    pub samples_dropped: u64,
+    /// Samples delivered twice.
+    pub samples_doubled: u64,
+    /// Samples delivered after a later one.
+    pub samples_out_of_order: u64,
+    /// Samples with a sequence number outside their batch.
+    pub samples_out_of_range: u64,
+}
+
+/// Results of a run, filled in when it ends.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    /// Whether the last frame was measured in full.
+    pub complete: bool,
+    /// SNR of the image against a reference, in dB (`null` when no reference or ±∞).
+    pub snr_db: Option<f64>,
+    /// Wall-clock acquisition time in seconds.
+    pub elapsed_s: f64,
+    /// Measured binary patterns per second.
+    pub patterns_per_s: f64,
+    /// Result files written in the run directory.
+    pub files: Vec<String>,
+}
+
+/// The content of `run.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// The run id (also the directory name).
+    pub id: RunId,
+    /// onepix-acquire version that wrote the run.
+    pub onepix_version: String,
+    /// Current state.
+    pub state: RunState,
+    /// Why the run ended (`null` while it runs).
+    pub end_reason: Option<EndReason>,
+    /// The plan as validated.
+    pub plan: Plan,
+    /// Walsh–Hadamard patterns per batch (0 until the engine starts).
+    pub walsh_per_batch: u64,
+    /// The modulator's description.
+    pub modulator: ModulatorInfo,
+    /// The detector's description.
+    pub detector: DetectorInfo,
+    /// Predicted acquisition time from the devices' rates, in seconds.
+    pub predicted_duration_s: f64,
+    /// When the run was created (RFC 3339 UTC).
+    pub created_at: String,
+    /// When acquisition started.
+    pub started_at: Option<String>,
+    /// When the run ended.
+    pub ended_at: Option<String>,
+    /// Raw-sample file format (`onepix-raw-v1`, see the crate docs).
+    pub raw_format: String,
+    /// Counters.
+    pub counts: Counts,
+    /// Results.
+    pub results: Results,
+}
+
+/// Why a store operation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// An id that is not `[0-9a-z-]{1,64}`.
+    #[error("invalid run id {id:?}: allowed 1 to 64 characters of 0-9, a-z and '-' (not first)")]
+    InvalidId {
+        /// The rejected id (truncated).
+        id: String,
+    },
+    /// No run with that id.
+    #[error("no run {id} in the store")]
+    NotFound {
+        /// The id.
+        id: RunId,
+    },
+    /// The run has not ended.
+    #[error("run {id} is {state}: only finished runs (completed, failed, cancelled, interrupted) can be deleted", state = .state.name())]
+    NotFinished {
+        /// The id.
+        id: RunId,
+        /// Its state.
+        state: RunState,
+    },
+    /// A file could not be written.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The raw samples could not be read.
+    #[error(transparent)]
+    Raw(#[from] RawError),
+    /// The data directory or a run directory could not be used.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A run.json that cannot be parsed.
+    #[error("{}: not a valid run.json: {detail}", path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What the parser said.
+        detail: String,
+    },
+    /// The raw samples cannot be reconstructed.
+    #[error("run {id}: {detail}")]
+    Reconstruct {
+        /// The id.
+        id: RunId,
+        /// What failed.
+        detail: String,
+    },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// A data directory holding runs.
+#[derive(Debug, Clone)]
+pub struct RunStore {
+    dir: PathBuf,
+    writer: Writer,
+}
+
+impl RunStore {
+    /// Open (creating it if needed) the data directory `data_dir`.
+    pub fn open(data_dir: impl AsRef<Path>) -> Result<Self, StoreError> {
+        Self::open_with(data_dir, Writer::new())
+    }
+
+    /// Open a store whose every write first consults `faults` (tests of full disks).
+    pub fn open_with_faults(
+        data_dir: impl AsRef<Path>,
+        faults: Arc<dyn WriteFaults>,
+    ) -> Result<Self, StoreError> {
+        Self::open_with(data_dir, Writer::with_faults(faults))
+    }
+
+    fn open_with(data_dir: impl AsRef<Path>, writer: Writer) -> Result<Self, StoreError> {
+        let dir = data_dir.as_ref().to_owned();
+        fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        Ok(Self { dir, writer })
+    }
+
+    /// The data directory.
+    pub fn data_dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The directory of run `id` (checked id; the run need not exist).
+    pub fn run_dir(&self, id: &RunId) -> PathBuf {
+        self.dir.join(id.as_str())
+    }
+
+    /// Create a new run for `plan`: its directory, `run.json` (state `queued`) and `samples.raw`.
+    pub fn create(&self, plan: &ValidatedPlan) -> Result<RunHandle, StoreError> {
+        let (created_at, prefix) = utc_now();
+        let mut counter = 0u32;
+        let (id, dir) = loop {
+            let id = RunId::parse(&format!("{prefix}-{counter:04}"))?;
+            let dir = self.run_dir(&id);
+            match fs::create_dir(&dir) {
+                Ok(()) => break (id, dir),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && counter < 1_000_000 => {
+                    counter += 1
+                }
+                Err(e) => return Err(io_err(&dir)(e)),
+            }
+        };
+        crate::files::sync_dir(&self.dir);
+        let record = RunRecord {
+            id: id.clone(),
+            onepix_version: env!("CARGO_PKG_VERSION").to_owned(),
+            state: RunState::Queued,
+            end_reason: None,
+            plan: plan.plan().clone(),
+            walsh_per_batch: 0,
+            modulator: plan.modulator().clone(),
+            detector: plan.detector().clone(),
+            predicted_duration_s: plan.predicted_duration_s(),
+            created_at,
+            started_at: None,
+            ended_at: None,
+            raw_format: "onepix-raw-v1".to_owned(),
+            counts: Counts {
+                patterns_total: plan.pattern_count(),
+                walsh_per_frame: plan.walsh_per_frame() as u64,
+                ..Counts::default()
+            },
+            results: Results::default(),
+        };
+        let raw = RawWriter::create(&dir.join(raw::RAW_FILE), self.writer.faults().cloned())?;
+        let handle = RunHandle {
+            dir,
+            record,
+            writer: self.writer.clone(),
+            raw,
+        };
+        handle.save()?;
+        Ok(handle)
+    }
+
+    /// Mark every run not in a final state as `interrupted`; returns their ids.
+    pub fn recover(&self) -> Result<Vec<RunId>, StoreError> {
+        let mut marked = Vec::new();
+        for mut record in self.list()? {
+            if record.state.is_final() {
+                continue;
+            }
+            record.end_reason = Some(EndReason::Interrupted {
+                previous_state: record.state,
+            });
+            record.state = RunState::Interrupted;
+            record.ended_at = Some(utc_now().0);
+            self.writer
+                .json(&self.run_dir(&record.id).join(RUN_JSON), &record)?;
+            marked.push(record.id);
+        }
+        Ok(marked)
+    }
+
+    /// Every run with a readable `run.json`, oldest first (directories without one are skipped).
+    pub fn list(&self) -> Result<Vec<RunRecord>, StoreError> {
+        let mut ids = Vec::new();
+        for entry in fs::read_dir(&self.dir).map_err(io_err(&self.dir))? {
+            let entry = entry.map_err(io_err(&self.dir))?;
+            let Some(name) = entry.file_name().to_str().map(str::to_owned) else {
+                continue;
+            };
+            if let Ok(id) = RunId::parse(&name) {
+                if entry.path().join(RUN_JSON).is_file() {
+                    ids.push(id);
+                }
+            }
+        }
+        ids.sort();
+        ids.iter().map(|id| self.get(id.as_str())).collect()
+    }
+
+    /// The record of run `id`.
+    pub fn get(&self, id: &str) -> Result<RunRecord, StoreError> {
+        let id = RunId::parse(id)?;
+        let path = self.run_dir(&id).join(RUN_JSON);
+        let text = match fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(StoreError::NotFound { id })
+            }
+            Err(e) => return Err(io_err(&path)(e)),
+        };
+        serde_json::from_str(&text).map_err(|e| StoreError::Corrupt {
+            path,
+            detail: e.to_string(),
+        })
+    }
+
+    /// Delete a finished run and all its files.
+    pub fn delete(&self, id: &str) -> Result<(), StoreError> {
+        let record = self.get(id)?;
+        if !record.state.is_final() {
+            return Err(StoreError::NotFinished {
+                id: record.id,
+                state: record.state,
+            });
+        }
+        let dir = self.run_dir(&record.id);
+        fs::remove_dir_all(&dir).map_err(io_err(&dir))
+    }
+
+    /// Read a run's raw samples.
+    pub fn read_raw(&self, id: &str) -> Result<raw::RawFile, StoreError> {
+        let id = RunId::parse(id)?;
+        Ok(raw::read_raw(&self.run_dir(&id).join(raw::RAW_FILE))?)
+    }
+
+    /// Rebuild measurements and images of every frame from the raw samples (reads only).
+    pub fn reconstruct_from_raw(&self, id: &str) -> Result<Reconstruction, StoreError> {
+        let record = self.get(id)?;
+        let raw = self.read_raw(id)?;
+        rebuild(&record, &raw.records)
+    }
+
+    /// Rebuild from the raw samples and rewrite `measurements.npy` and the image files (of the
+    /// last frame with data) and the per-frame files; `run.json` is left as it is.
+    pub fn rewrite_results(&self, id: &str) -> Result<Reconstruction, StoreError> {
+        let rec = self.reconstruct_from_raw(id)?;
+        let dir = self.run_dir(&RunId::parse(id)?);
+        let repeats = self.get(id)?.plan.repeats;
+        write_results(&self.writer, &dir, &rec, repeats > 1)?;
+        Ok(rec)
+    }
+}
+
+/// One frame's data rebuilt from raw samples or measured by the engine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameResult {
+    /// Frame index.
+    pub frame: u32,
+    /// Natural indices of the measured patterns, in acquisition order.
+    pub order: Vec<u32>,
+    /// `[I⁺, I⁻]` per measured pattern (I⁻ NaN when single-ended).
+    pub rows: Vec<[f64; 2]>,
+    /// The zero-filled reconstruction, if pattern 0 was measured.
+    pub image: Option<Vec<f64>>,
+    /// Whether every pattern of the frame was measured.
+    pub complete: bool,
+}
+
+/// Every frame of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reconstruction {
+    /// Pattern side N.
+    pub size: usize,
+    /// Capture mode.
+    pub capture: Capture,
+    /// Frames with at least one measured pattern, in order.
+    pub frames: Vec<FrameResult>,
+}
+
+impl Reconstruction {
+    /// The last frame with data (what `image.*` and `measurements.npy` hold).
+    pub fn last(&self) -> Option<&FrameResult> {
+        self.frames.last()
+    }
+}
+
+/// Sums samples of consecutive sequence numbers into `[I⁺, I⁻]` rows, one per Walsh index.
+///
+/// The engine and the raw-sample rebuild both go through this, adding the same values in the same
+/// (sequence) order, so their rows — and images — are bit-identical.
+#[derive(Debug, Default)]
+pub(crate) struct RowAccumulator {
+    current: Option<u32>,
+    sums: [f64; 2],
+    counts: [u32; 2],
+}
+
+impl RowAccumulator {
+    pub(crate) fn push(
+        &mut self,
+        walsh: u32,
+        polarity: Polarity,
+        value: f64,
+        order: &mut Vec<u32>,
+        rows: &mut Vec<[f64; 2]>,
+    ) {
+        if self.current != Some(walsh) {
+            self.finish(order, rows);
+            self.current = Some(walsh);
+        }
+        let i = usize::from(polarity == Polarity::Negative);
+        self.sums[i] += value;
+        self.counts[i] += 1;
+    }
+
+    pub(crate) fn finish(&mut self, order: &mut Vec<u32>, rows: &mut Vec<[f64; 2]>) {
+        if let Some(w) = self.current.take() {
+            let mean = |i: usize| {
+                if self.counts[i] == 0 {
+                    f64::NAN
+                } else {
+                    self.sums[i] / f64::from(self.counts[i])
+                }
+            };
+            order.push(w);
+            rows.push([mean(0), mean(1)]);
+        }
+        self.sums = [0.0; 2];
+        self.counts = [0; 2];
+    }
+}
+
+/// Zero-filled image of `rows`, or `None` when pattern 0 (the I₀ reference) is missing.
+pub(crate) fn image_of(
+    n: usize,
+    order: &[u32],
+    rows: &[[f64; 2]],
+    capture: Capture,
+    threads: usize,
+) -> Option<Vec<f64>> {
+    if rows.is_empty() || !order.contains(&0) {
+        return None;
+    }
+    let mut image = vec![0.0; n * n];
+    reconstruct_into(n, order, rows, capture, threads, &mut image).ok()?;
+    Some(image)
+}
+
+fn rebuild(record: &RunRecord, records: &[RawRecord]) -> Result<Reconstruction, StoreError> {
+    let n = record.plan.size;
+    let capture = if record.plan.differential {
+        Capture::Differential
+    } else {
+        Capture::SingleEnded
+    };
+    let mut accepted: Vec<&RawRecord> = records.iter().filter(|r| r.accepted()).collect();
+    // Stable: an accepted attempt has unique sequence numbers, so this is the acquisition order.
+    accepted.sort_by_key(|r| (r.frame, r.batch, r.sequence));
+    let mut frames: Vec<FrameResult> = Vec::new();
+    let mut acc = RowAccumulator::default();
+    let mut last_key = None;
+    for r in accepted {
+        let Some(polarity) = r.polarity else {
+            return Err(StoreError::Reconstruct {
+                id: record.id.clone(),
+                detail: format!(
+                    "accepted sample {} of frame {} batch {} has no pattern",
+                    r.sequence, r.frame, r.batch
+                ),
+            });
+        };
+        if frames.last().map(|f| f.frame) != Some(r.frame) {
+            if let Some(f) = frames.last_mut() {
+                acc.finish(&mut f.order, &mut f.rows);
+            }
+            frames.push(FrameResult {
+                frame: r.frame,
+                order: Vec::new(),
+                rows: Vec::new(),
+                image: None,
+                complete: false,
+            });
+        }
+        // A new batch never continues the previous batch's last pattern.
+        if last_key != Some((r.frame, r.batch)) {
+            if let Some(f) = frames.last_mut() {
+                acc.finish(&mut f.order, &mut f.rows);
+            }
+            last_key = Some((r.frame, r.batch));
+        }
+        if let Some(f) = frames.last_mut() {
+            acc.push(r.walsh, polarity, r.value, &mut f.order, &mut f.rows);
+        }
+    }
+    if let Some(f) = frames.last_mut() {
+        acc.finish(&mut f.order, &mut f.rows);
+    }
+    for f in &mut frames {
+        f.complete = f.rows.len() as u64 == record.counts.walsh_per_frame;
+        f.image = image_of(n, &f.order, &f.rows, capture, 1);
+    }
+    Ok(Reconstruction {
+        size: n,
+        capture,
+        frames,
+    })
+}
+
+/// Write `measurements.npy` + `image.*` of the last frame, and the complete frames' files when
+/// `per_frame` (a time series); returns the names written.
+pub(crate) fn write_results(
+    writer: &Writer,
+    dir: &Path,
+    rec: &Reconstruction,
+    per_frame: bool,
+) -> Result<Vec<String>, StoreError> {
+    let mut files = Vec::new();
+    if per_frame {
+        for f in rec.frames.iter().filter(|f| f.complete) {
+            write_frame(writer, dir, rec.size, f)?;
+        }
+    }
+    if let Some(last) = rec.last() {
+        writer.measurements_npy(&dir.join(MEASUREMENTS_NPY), &last.rows)?;
+        files.push(MEASUREMENTS_NPY.to_owned());
+        if let Some(image) = &last.image {
+            writer.image_set(dir, rec.size, image)?;
+            files.extend(["image.npy", "image.tiff", "image.png"].map(str::to_owned));
+        }
+    }
+    Ok(files)
+}
+
+/// Write `frames/frame-NNNNNN.npy` and `frames/measurements-NNNNNN.npy` of a complete frame.
+pub(crate) fn write_frame(
+    writer: &Writer,
+    dir: &Path,
+    n: usize,
+    f: &FrameResult,
+) -> Result<(), StoreError> {
+    let frames = dir.join("frames");
+    fs::create_dir_all(&frames).map_err(io_err(&frames))?;
+    writer.measurements_npy(
+        &frames.join(format!("measurements-{:06}.npy", f.frame)),
+        &f.rows,
+    )?;
+    if let Some(image) = &f.image {
+        writer.image_npy(&frames.join(format!("frame-{:06}.npy", f.frame)), n, image)?;
+    }
+    Ok(())
+}
+
+/// A run being written by the engine: its directory, record and raw-sample writer.
+#[derive(Debug)]
+pub struct RunHandle {
+    dir: PathBuf,
+    record: RunRecord,
+    writer: Writer,
+    raw: RawWriter,
+}
+
+impl RunHandle {
+    /// The run id.
+    pub fn id(&self) -> &RunId {
+        &self.record.id
+    }
+
+    /// The run directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The record as last written.
+    pub fn record(&self) -> &RunRecord {
+        &self.record
+    }
+
+    pub(crate) fn record_mut(&mut self) -> &mut RunRecord {
+        &mut self.record
+    }
+
+    pub(crate) fn writer(&self) -> &Writer {
+        &self.writer
+    }
+
+    pub(crate) fn raw(&mut self) -> &mut RawWriter {
+        &mut self.raw
+    }
+
+    /// Rewrite `run.json`.
+    pub(crate) fn save(&self) -> Result<(), StoreError> {
+        Ok(self.writer.json(&self.dir.join(RUN_JSON), &self.record)?)
+    }
+
+    /// Set the state (and its timestamps) and rewrite `run.json`.
+    pub(crate) fn set_state(&mut self, state: RunState) -> Result<(), StoreError> {
+        self.record.state = state;
+        if state == RunState::Running && self.record.started_at.is_none() {
+            self.record.started_at = Some(utc_now().0);
+        }
+        if state.is_final() {
+            self.record.ended_at = Some(utc_now().0);
+        }
+        self.save()
+    }
+}
+
+/// Now as (RFC 3339 `YYYY-MM-DDTHH:MM:SS.mmmZ`, id prefix `YYYYMMDDtHHMMSSz`).
+pub(crate) fn utc_now() -> (String, String) {
+    let d = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default();
+    let secs = d.as_secs();
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    let (h, m, s) = (rem / 3600, rem / 60 % 60, rem % 60);
+    // Howard Hinnant's civil-from-days, for days since 1970-01-01.
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    (
+        format!(
+            "{year:04}-{month:02}-{day:02}T{h:02}:{m:02}:{s:02}.{:03}Z",
+            d.subsec_millis()
+        ),
+        format!("{year:04}{month:02}{day:02}t{h:02}{m:02}{s:02}z"),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_reject_traversal_and_odd_characters() {
+        for bad in [
+            "",
+            "..",
+            "../x",
+            "a/b",
+            "A1",
+            "x y",
+            "-rf",
+            "é",
+            &"a".repeat(65),
+        ] {
+            assert!(
+                matches!(RunId::parse(bad), Err(StoreError::InvalidId { .. })),
+                "{bad:?}"
+            );
+        }
+        assert_eq!(
+            RunId::parse("20261213t010203z-0001").unwrap().as_str(),
+            "20261213t010203z-0001"
+        );
+        assert!(serde_json::from_str::<RunId>("\"../etc\"").is_err());
+    }
+
+    #[test]
+    fn timestamps_are_well_formed() {
+        let (rfc, id) = utc_now();
+        assert_eq!(rfc.len(), 24, "{rfc}");
+        assert!(rfc.ends_with('Z') && rfc.as_bytes()[10] == b'T');
+        assert_eq!(id.len(), 16, "{id}");
+        assert!(RunId::parse(&id).is_ok());
+        assert_eq!(&id[0..4], &rfc[0..4]);
+    }
+
+    #[test]
+    fn accumulator_averages_consecutive_samples() {
+        let (mut order, mut rows) = (Vec::new(), Vec::new());
+        let mut acc = RowAccumulator::default();
+        for (w, p, v) in [
+            (0, Polarity::Positive, 1.0),
+            (0, Polarity::Negative, 2.0),
+            (0, Polarity::Positive, 3.0),
+            (0, Polarity::Negative, 4.0),
+            (5, Polarity::Positive, 7.0),
+        ] {
+            acc.push(w, p, v, &mut order, &mut rows);
+        }
+        acc.finish(&mut order, &mut rows);
+        assert_eq!(order, vec![0, 5]);
+        assert_eq!(rows[0], [2.0, 3.0]);
+        assert_eq!(rows[1][0], 7.0);
+        assert!(rows[1][1].is_nan());
+    }
+}
