@@ -1,0 +1,255 @@
+//! The configuration schema shared by `onepix acquire` and `onepix serve`.
+//!
+//! Every section and field has a default, so an empty file (or no file) is the embedded default:
+//! the simulated bench imaging `phantom:logo` on a DET36A. Unknown keys are errors — a typo in a
+//! lab's config must not silently fall back to a default.
+
+use onepix_acquire::Plan;
+use onepix_sim::{Extras, Fidelity};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// A whole configuration file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Where runs are stored (`None`: the caller's default — `./onepix-runs` for `acquire`, the
+    /// per-user data directory for the daemon).
+    pub data_dir: Option<PathBuf>,
+    /// The plan `onepix acquire` runs, and the defaults the daemon fills into posted plans.
+    pub plan: Option<Plan>,
+    /// The pattern sequencer.
+    pub modulator: ModulatorConfig,
+    /// The photodiode + DAQ.
+    pub detector: DetectorConfig,
+    /// The simulated optics (used by simulated and emulated devices).
+    pub bench: BenchSettings,
+    /// The daemon's listener.
+    pub daemon: DaemonConfig,
+}
+
+/// Which modulator drives the patterns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModulatorKind {
+    /// The simulated DMD of the optical bench.
+    #[default]
+    Simulated,
+    /// TI DLPC900 (LightCrafter 6500/9000) over USB HID.
+    Dlpc900,
+    /// TI DLPC350 (LightCrafter 4500) over USB HID.
+    Dlpc350,
+}
+
+/// Which detector samples the light.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DetectorKind {
+    /// The simulated photodiode of the optical bench.
+    #[default]
+    Simulated,
+    /// onepix DAQ firmware over a serial port (CDC-ACM).
+    DaqSerial,
+    /// onepix DAQ firmware over USB bulk endpoints.
+    DaqUsb,
+}
+
+/// How a hardware driver reaches its device.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Transport {
+    /// The real device on USB (or a serial path).
+    #[default]
+    Usb,
+    /// The same driver talking to an emulated device lit by the simulated bench.
+    Emulated,
+}
+
+/// `[modulator]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModulatorConfig {
+    /// Device kind.
+    pub kind: ModulatorKind,
+    /// Transport for hardware kinds.
+    pub transport: Transport,
+    /// USB vendor id (default TI's 0x0451).
+    pub vid: Option<u16>,
+    /// USB product id (default 0xC900 for DLPC900, 0x6401 for DLPC350).
+    pub pid: Option<u16>,
+    /// Platform device path, instead of vid/pid.
+    pub path: Option<String>,
+}
+
+/// `[detector]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Device kind.
+    pub kind: DetectorKind,
+    /// Transport for hardware kinds.
+    pub transport: Transport,
+    /// Serial device path (e.g. `/dev/ttyACM0`) for `daq-serial`.
+    pub path: Option<String>,
+    /// USB vendor id for `daq-usb`.
+    pub vid: Option<u16>,
+    /// USB product id for `daq-usb`.
+    pub pid: Option<u16>,
+}
+
+/// `[bench]`: the simulated optics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BenchSettings {
+    /// Scene: `phantom:NAME` or a grayscale PNG path (relative to the config file).
+    pub scene: String,
+    /// Photodiode: `det36a`, `det10c`, or a detector TOML path (relative to the config file).
+    pub photodiode: String,
+    /// Source power arriving at the DMD (P_inp), W.
+    pub source_power_w: f64,
+    /// Wavelength, m.
+    pub wavelength_m: f64,
+    /// Photodiode temperature, K.
+    pub temperature_k: f64,
+    /// Fidelity level.
+    pub fidelity: Fidelity,
+    /// Seed of the noise streams.
+    pub seed: u64,
+    /// Pace patterns at the configured exposure + dark time (true) or as fast as possible.
+    pub real_time: bool,
+    /// Patterns one simulated DMD upload holds (`None`: the simulator's default, any plan fits).
+    pub pattern_memory: Option<usize>,
+    /// Non-ideal effects beyond the paper.
+    pub extras: Extras,
+}
+
+impl Default for BenchSettings {
+    fn default() -> Self {
+        Self {
+            scene: "phantom:logo".to_string(),
+            photodiode: "det36a".to_string(),
+            source_power_w: 42.49e-6,
+            wavelength_m: 520e-9,
+            temperature_k: 298.0,
+            fidelity: Fidelity::Fast,
+            seed: 1,
+            real_time: false,
+            pattern_memory: None,
+            extras: Extras::default(),
+        }
+    }
+}
+
+/// `[daemon]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Listen address (default `127.0.0.1:7878`).
+    pub bind: String,
+    /// Bearer token required on every request but `/health`; may also come from `ONEPIX_TOKEN`.
+    pub token: Option<String>,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            bind: "127.0.0.1:7878".to_string(),
+            token: None,
+        }
+    }
+}
+
+/// A configuration file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {detail}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The OS error.
+        detail: String,
+    },
+    /// The TOML is malformed or names an unknown field.
+    #[error("config {path}: {detail}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What the parser said (with line and column).
+        detail: String,
+    },
+}
+
+impl Config {
+    /// Parse a configuration from TOML text (`origin` names it in errors).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_string(),
+            detail: e.to_string(),
+        })
+    }
+
+    /// Read and parse a configuration file.
+    pub fn from_file(path: &std::path::Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_simulated_default() {
+        let config = Config::from_toml_str("", "empty").unwrap();
+        assert_eq!(config, Config::default());
+        assert_eq!(config.modulator.kind, ModulatorKind::Simulated);
+        assert_eq!(config.bench.scene, "phantom:logo");
+        assert_eq!(config.daemon.bind, "127.0.0.1:7878");
+    }
+
+    #[test]
+    fn hardware_sections_parse() {
+        let text = r#"
+            data_dir = "/tmp/runs"
+            [plan]
+            size = 32
+            ratio = 0.5
+            [modulator]
+            kind = "dlpc900"
+            transport = "emulated"
+            [detector]
+            kind = "daq-serial"
+            path = "/dev/ttyACM0"
+            [bench]
+            scene = "phantom:resolution"
+            source_power_w = 1e-6
+            fidelity = "photon"
+            [bench.extras]
+            background_power_w = 1e-9
+        "#;
+        let config = Config::from_toml_str(text, "t").unwrap();
+        assert_eq!(config.plan.as_ref().unwrap().size, 32);
+        assert_eq!(config.modulator.kind, ModulatorKind::Dlpc900);
+        assert_eq!(config.modulator.transport, Transport::Emulated);
+        assert_eq!(config.detector.kind, DetectorKind::DaqSerial);
+        assert_eq!(config.bench.fidelity, Fidelity::Photon);
+        assert_eq!(config.bench.extras.background_power_w, 1e-9);
+    }
+
+    #[test]
+    fn unknown_keys_are_errors_naming_them() {
+        let err = Config::from_toml_str("[bench]\npower_w = 1\n", "lab.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("lab.toml") && err.contains("power_w"), "{err}");
+        let err = Config::from_toml_str("[modulator]\nkind = \"dlpc999\"\n", "lab.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("dlpc999"), "{err}");
+    }
+}
