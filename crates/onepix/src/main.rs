@@ -1,4 +1,29 @@
-//! The `onepix` command-line tool.
-fn main() {
-    println!("onepix {}", env!("CARGO_PKG_VERSION"));
+//! `onepix`: single-pixel camera acquisition from the command line.
+//!
+//! The binary is thin: argument parsing ([`cli`]), one module per verb ([`commands`]), file
+//! input ([`input`]) and output ([`output`]). Bad input exits 2 with one line naming the
+//! problem; a runtime failure exits 1; success exits 0.
+
+mod cli;
+mod commands;
+mod error;
+mod input;
+mod output;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    match commands::run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error::CliError::Input(message)) => {
+            eprintln!("onepix: {message}");
+            ExitCode::from(2)
+        }
+        Err(error::CliError::Runtime(error)) => {
+            eprintln!("onepix: {error:#}");
+            ExitCode::from(1)
+        }
+    }
 }

@@ -1,0 +1,125 @@
+//! Fidelity levels: how literally the bench models the measurement.
+//!
+//! Users trade speed for accuracy, and every result says which level produced it. `auto` is a
+//! request, never a result: it resolves to the cheapest concrete level whose predicted error
+//! against `photon` (the most physical level) stays under [`AUTO_SKEWNESS_TOLERANCE`].
+
+use crate::SimError;
+use std::fmt;
+use std::str::FromStr;
+
+/// How the simulated photodiode turns light into samples.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Fidelity {
+    /// The paper's Steps 1–9 literally: a Poisson photon matrix and a dot product per pattern
+    /// (O(N⁴), N ≤ 64), three Gaussian noise draws per measurement.
+    Paper,
+    /// All pattern means from FWHTs of the scene weights, the paper's photon statistics and Step 7
+    /// noise reproduced per measurement (the default).
+    #[default]
+    Fast,
+    /// Electrons counted over the integration window are Poisson (signal + dark), plus Gaussian
+    /// thermal and electronics noise: correct in the low-light regime.
+    Photon,
+    /// The cheapest of `fast` and `photon` whose predicted error stays under the tolerance.
+    Auto,
+    /// The mean current exactly (deterministic read-out effects still apply).
+    Noiseless,
+}
+
+/// Largest skewness of a measurement's distribution that `auto` accepts from the Gaussian
+/// (`fast`) model; `photon`'s shot noise is Poisson, whose skewness the Gaussian lacks.
+///
+/// Without thermal noise the skewness is 1/√λ for λ electrons per window, so 1 % means λ ≥ 10⁴.
+pub const AUTO_SKEWNESS_TOLERANCE: f64 = 0.01;
+
+/// Relative variance difference between `fast` and `photon` that `auto` accepts (the paper's
+/// photon-matrix term, and an integration window other than 1/(2B), change the variance).
+pub const AUTO_VARIANCE_TOLERANCE: f64 = 0.01;
+
+impl Fidelity {
+    /// All levels, in the order they are documented.
+    pub const ALL: [Fidelity; 5] = [
+        Fidelity::Paper,
+        Fidelity::Fast,
+        Fidelity::Photon,
+        Fidelity::Auto,
+        Fidelity::Noiseless,
+    ];
+
+    /// The level's name as written on the command line and in results.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fidelity::Paper => "paper",
+            Fidelity::Fast => "fast",
+            Fidelity::Photon => "photon",
+            Fidelity::Auto => "auto",
+            Fidelity::Noiseless => "noiseless",
+        }
+    }
+}
+
+impl fmt::Display for Fidelity {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Fidelity {
+    type Err = SimError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let lower = s.trim().to_ascii_lowercase();
+        Fidelity::ALL
+            .into_iter()
+            .find(|f| f.name() == lower)
+            .ok_or_else(|| SimError::UnknownFidelity {
+                name: s.to_string(),
+            })
+    }
+}
+
+/// Skewness of one measurement under the photon model: λ electrons Poisson plus Gaussian noise of
+/// `gaussian_electrons` rms (thermal + electronics, in electrons per window).
+///
+/// The third cumulant of a Poisson is λ and a Gaussian adds none, so the skewness is
+/// λ / (λ + σ_g²)^{3/2}; a Gaussian model of the same mean and variance has skewness 0, so this is
+/// the leading error of `fast` against `photon`.
+pub fn photon_skewness(electrons: f64, gaussian_electrons: f64) -> f64 {
+    let variance = electrons + gaussian_electrons * gaussian_electrons;
+    if electrons <= 0.0 || variance <= 0.0 {
+        return 0.0;
+    }
+    electrons / (variance * variance.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_through_from_str_display_and_serde() {
+        use serde::de::value::{Error as DeError, StrDeserializer};
+        use serde::Deserialize;
+        for f in Fidelity::ALL {
+            assert_eq!(f.to_string().parse::<Fidelity>().unwrap(), f);
+            let de = StrDeserializer::<DeError>::new(f.name());
+            assert_eq!(Fidelity::deserialize(de).unwrap(), f);
+        }
+        assert_eq!(" FAST ".parse::<Fidelity>().unwrap(), Fidelity::Fast);
+        let err = "exact".parse::<Fidelity>().unwrap_err().to_string();
+        assert!(err.contains("exact") && err.contains("noiseless"), "{err}");
+        assert_eq!(Fidelity::default(), Fidelity::Fast);
+    }
+
+    #[test]
+    fn skewness_matches_poisson_without_gaussian_noise() {
+        assert!((photon_skewness(1e4, 0.0) - 0.01).abs() < 1e-15);
+        assert_eq!(photon_skewness(0.0, 0.0), 0.0);
+        // Thermal noise hides the Poisson shape: 44 dark electrons under 80 e⁻ rms of thermal noise.
+        assert!(photon_skewness(44.0, 80.0) < 1e-4);
+    }
+}

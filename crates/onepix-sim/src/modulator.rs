@@ -1,0 +1,250 @@
+//! The simulated DMD: a [`Modulator`] with the DLPC900's contract (bounded pattern memory,
+//! load/start/stop state machine, minimum exposure), lighting the simulated photodiode.
+
+use crate::bench::{Pacing, Pending, Run, Shared};
+use crate::model::{Loaded, MaskEntry, MASK_FLAG};
+use onepix_core::{
+    DeviceError, DeviceErrorKind, Modulator, ModulatorInfo, Pattern, PatternBatch, Polarity,
+    SequenceTiming, TriggerMode,
+};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Device name used in errors.
+const DEVICE: &str = "simulated DMD";
+
+/// The simulated DMD half of an [`crate::OpticalBench`] pair. Its mirror array is the scene's
+/// N×N grid (one mirror per macro-pixel).
+#[derive(Debug)]
+pub struct SimulatedModulator {
+    shared: Arc<Shared>,
+}
+
+fn invalid(operation: &str, detail: impl Into<String>) -> DeviceError {
+    DeviceError::new(
+        DeviceErrorKind::InvalidConfiguration,
+        DEVICE,
+        operation,
+        detail,
+    )
+}
+
+impl SimulatedModulator {
+    pub(crate) fn new(shared: Arc<Shared>) -> Self {
+        Self { shared }
+    }
+
+    fn min_exposure_s(&self) -> f64 {
+        1.0 / self.shared.config.max_pattern_rate_hz
+    }
+
+    /// Translate a batch into the compact pattern memory, checking every pattern.
+    fn compile(&self, batch: &PatternBatch) -> Result<Loaded, DeviceError> {
+        let model = &self.shared.model;
+        let n = model.size;
+        if batch.size != n {
+            return Err(invalid(
+                "load",
+                format!(
+                    "batch size {0}×{0} does not match the simulated {n}×{n} array",
+                    batch.size
+                ),
+            ));
+        }
+        let memory = self.shared.config.pattern_memory;
+        if batch.patterns.is_empty() || batch.patterns.len() > memory {
+            return Err(invalid(
+                "load",
+                format!(
+                    "batch of {} patterns: allowed 1..={memory}",
+                    batch.patterns.len()
+                ),
+            ));
+        }
+        let pl = batch.placement;
+        let side = u64::from(pl.macro_pixel) * n as u64;
+        if pl.macro_pixel == 0
+            || u64::from(pl.origin_column) + side > n as u64
+            || u64::from(pl.origin_row) + side > n as u64
+        {
+            return Err(invalid(
+                "load",
+                format!(
+                    "placement {pl:?} does not fit the {n}×{n} mirror array (macro_pixel ≥ 1, pattern inside the array)"
+                ),
+            ));
+        }
+        let count = (n * n) as u32;
+        let mut loaded = Loaded {
+            codes: Vec::with_capacity(batch.patterns.len()),
+            masks: Vec::new(),
+        };
+        for (i, pattern) in batch.patterns.iter().enumerate() {
+            let code = match pattern {
+                Pattern::Walsh { index, polarity } => {
+                    if *index >= count {
+                        return Err(invalid(
+                            "load",
+                            format!(
+                                "pattern {i}: Walsh–Hadamard index {index} out of range 0..{count}"
+                            ),
+                        ));
+                    }
+                    index << 1 | u32::from(*polarity == Polarity::Negative)
+                }
+                Pattern::Mask(mask) => {
+                    if mask.size() != n {
+                        return Err(invalid(
+                            "load",
+                            format!(
+                                "pattern {i}: mask is {0}×{0}, the batch is {n}×{n}",
+                                mask.size()
+                            ),
+                        ));
+                    }
+                    let (sum_diff, sum_diff_sq) = model.mask_sums(mask);
+                    let code = MASK_FLAG | loaded.masks.len() as u32;
+                    loaded.masks.push(MaskEntry {
+                        mask: Arc::clone(mask),
+                        sum_diff,
+                        sum_diff_sq,
+                    });
+                    code
+                }
+            };
+            loaded.codes.push(code);
+        }
+        Ok(loaded)
+    }
+}
+
+impl Modulator for SimulatedModulator {
+    fn describe(&self) -> ModulatorInfo {
+        let n = self.shared.model.size as u32;
+        ModulatorInfo {
+            model: "DLPC900 (simulated)".to_string(),
+            columns: n,
+            rows: n,
+            max_pattern_rate_hz: self.shared.config.max_pattern_rate_hz,
+            min_exposure_s: self.min_exposure_s(),
+            pattern_memory: self.shared.config.pattern_memory,
+            trigger_modes: vec![TriggerMode::Internal],
+        }
+    }
+
+    fn load(&mut self, batch: &PatternBatch) -> Result<(), DeviceError> {
+        {
+            let mut state = self.shared.lock();
+            state.refresh(Instant::now());
+            if state.run.is_some() {
+                return Err(invalid(
+                    "load",
+                    "the modulator is running: stop it before loading",
+                ));
+            }
+            state.loaded = None;
+        }
+        // Compile outside the lock: masks cost a dot product each.
+        let loaded = self.compile(batch)?;
+        self.shared.lock().loaded = Some(Arc::new(loaded));
+        Ok(())
+    }
+
+    fn start(&mut self, timing: &SequenceTiming) -> Result<(), DeviceError> {
+        let min = self.min_exposure_s();
+        let e = timing.exposure_s;
+        // A relative slack so exposure = 1/rate computed elsewhere is not refused by rounding.
+        if !(e.is_finite() && e >= min * (1.0 - 1e-9)) {
+            return Err(invalid(
+                "start",
+                format!("exposure_s = {e}: allowed ≥ {min} s (finite)"),
+            ));
+        }
+        let d = timing.dark_time_s;
+        if !(d.is_finite() && d >= 0.0) {
+            return Err(invalid(
+                "start",
+                format!("dark_time_s = {d}: allowed finite ≥ 0 s"),
+            ));
+        }
+        if timing.trigger != TriggerMode::Internal {
+            return Err(invalid(
+                "start",
+                format!(
+                    "trigger mode {:?} not supported: allowed internal",
+                    timing.trigger
+                ),
+            ));
+        }
+        let now = Instant::now();
+        let real_time = self.shared.config.real_time;
+        let mut state = self.shared.lock();
+        state.refresh(now);
+        if state.run.is_some() {
+            return Err(invalid("start", "the modulator is already running"));
+        }
+        let Some(loaded) = state.loaded.clone() else {
+            return Err(invalid("start", "no patterns loaded: load a batch first"));
+        };
+        let len = loaded.codes.len();
+        let run_id = state.next_run_id;
+        state.next_run_id += 1;
+        let pacing = Pacing {
+            start: now,
+            period_s: e + d,
+            exposure_s: e,
+            run_id,
+        };
+        // The armed detector counts the triggers it still expects; the rest go unobserved.
+        let mut seen = 0;
+        if let Some(armed) = state.armed.as_mut() {
+            let outstanding = armed.triggers - armed.assigned;
+            seen = (len as u64).min(outstanding) as usize;
+            if seen > 0 {
+                let seq = armed.assigned;
+                armed.assigned += seen as u64;
+                let counter = state.next_counter;
+                state.next_counter += seen as u64;
+                state.pending.push_back(Pending {
+                    loaded,
+                    next: 0,
+                    end: seen,
+                    seq,
+                    counter,
+                    timing: real_time.then_some(pacing),
+                });
+            }
+        }
+        if real_time {
+            state.run = Some(Run { pacing, len });
+        }
+        drop(state);
+        if seen > 0 {
+            self.shared.wake.notify_all();
+        }
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        let now = Instant::now();
+        let mut state = self.shared.lock();
+        state.refresh(now);
+        if let Some(run) = state.run.take() {
+            // Patterns not yet exposed are never shown: their triggers will not come.
+            // The DAQ counts only triggers it received, so the next run continues the count.
+            let shown = run.pacing.due(now, run.len);
+            let mut removed = 0;
+            for p in state.pending.iter_mut() {
+                if p.timing.is_some_and(|t| t.run_id == run.pacing.run_id) {
+                    let end = p.end.min(shown).max(p.next);
+                    removed += (p.end - end) as u64;
+                    p.end = end;
+                }
+            }
+            if let Some(armed) = state.armed.as_mut() {
+                armed.assigned -= removed;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,147 @@
+//! Random streams and the Poisson sampler the fidelity levels share.
+//!
+//! Every measurement gets its own counter-based stream keyed by (seed, measurement counter), so the
+//! values do not depend on how the engine batches patterns, how the detector is read in chunks,
+//! or how many threads generate a chunk: same seed, same bytes.
+
+use rand::Rng;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Poisson, StandardNormal};
+use rand_xoshiro::SplitMix64;
+
+/// Largest mean drawn with `rand_distr`'s exact Poisson sampler; above it a rounded normal is used.
+///
+/// At λ = 10¹⁵ the Poisson skewness is 3·10⁻⁸, so no simulation can tell the normal from the
+/// Poisson there, and above 2⁵³ ≈ 9·10¹⁵ an f64 cannot even hold every integer count.
+pub const POISSON_EXACT_MAX: f64 = 1e15;
+
+/// The 64-bit finaliser of SplitMix64 / MurmurHash3: a bijective bit mixer.
+#[inline]
+fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// A per-stream key derived from the user's seed (separate keys for separate purposes).
+#[inline]
+pub fn stream_key(seed: u64, purpose: u64) -> u64 {
+    mix64(
+        mix64(seed ^ 0x6f6e_6570_6978_0001)
+            .wrapping_add(purpose.wrapping_mul(0x9e37_79b9_7f4a_7c15)),
+    )
+}
+
+/// The generator of measurement `counter` under `key`.
+#[inline]
+pub fn measurement_rng(key: u64, counter: u64) -> SplitMix64 {
+    SplitMix64::seed_from_u64(mix64(
+        key ^ mix64(counter.wrapping_add(0x2545_f491_4f6c_dd1d)),
+    ))
+}
+
+/// One standard normal draw.
+#[inline]
+pub fn normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+/// One Poisson draw of mean `lambda` (0 for λ ≤ 0 or NaN; a rounded normal above
+/// [`POISSON_EXACT_MAX`]).
+pub fn poisson<R: Rng + ?Sized>(rng: &mut R, lambda: f64) -> f64 {
+    if lambda.is_nan() || lambda <= 0.0 {
+        return 0.0;
+    }
+    if lambda <= POISSON_EXACT_MAX {
+        if let Ok(d) = Poisson::new(lambda) {
+            return d.sample(rng);
+        }
+    }
+    (lambda + lambda.sqrt() * normal(rng)).round().max(0.0)
+}
+
+/// A Poisson sampler for one fixed mean, built once and drawn many times (the paper's photon
+/// matrix draws N² pixels from the same mean).
+#[derive(Debug, Clone, Copy)]
+pub enum PoissonSampler {
+    /// λ ≤ 0: always 0.
+    Zero,
+    /// `rand_distr`'s exact sampler.
+    Exact(Poisson<f64>),
+    /// Rounded normal above [`POISSON_EXACT_MAX`].
+    Normal(f64),
+}
+
+impl PoissonSampler {
+    /// A sampler of mean `lambda`.
+    pub fn new(lambda: f64) -> Self {
+        if lambda.is_nan() || lambda <= 0.0 {
+            return Self::Zero;
+        }
+        if lambda <= POISSON_EXACT_MAX {
+            if let Ok(d) = Poisson::new(lambda) {
+                return Self::Exact(d);
+            }
+        }
+        Self::Normal(lambda)
+    }
+
+    /// One draw.
+    #[inline]
+    pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
+        match self {
+            Self::Zero => 0.0,
+            Self::Exact(d) => d.sample(rng),
+            Self::Normal(l) => (l + l.sqrt() * normal(rng)).round().max(0.0),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn moments(lambda: f64, n: usize) -> (f64, f64) {
+        let mut rng = measurement_rng(stream_key(7, 0), lambda.to_bits());
+        let draws: Vec<f64> = (0..n).map(|_| poisson(&mut rng, lambda)).collect();
+        let mean = draws.iter().sum::<f64>() / n as f64;
+        let var = draws.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1) as f64;
+        (mean, var)
+    }
+
+    #[test]
+    fn poisson_moments_hold_from_tiny_to_1e15_and_beyond() {
+        let n = 40_000;
+        for lambda in [0.3, 5.0, 40.0, 1e4, 1e9, 1e12, 1e15, 3e15, 1e18] {
+            let (mean, var) = moments(lambda, n);
+            assert!(mean.is_finite() && var.is_finite());
+            // Mean within 5 standard errors; variance within 5 standard errors of a near-normal
+            // sample variance (√(2/n) relative), plus the excess kurtosis 1/λ term.
+            let se_mean = (lambda / n as f64).sqrt();
+            assert!(
+                (mean - lambda).abs() < 5.0 * se_mean,
+                "λ={lambda} mean={mean}"
+            );
+            let se_var = lambda * ((2.0 + 1.0 / lambda) / n as f64).sqrt();
+            assert!((var - lambda).abs() < 5.0 * se_var, "λ={lambda} var={var}");
+        }
+    }
+
+    #[test]
+    fn poisson_edge_means_are_zero() {
+        let mut rng = measurement_rng(1, 2);
+        assert_eq!(poisson(&mut rng, 0.0), 0.0);
+        assert_eq!(poisson(&mut rng, -1.0), 0.0);
+        assert_eq!(poisson(&mut rng, f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn streams_differ_by_seed_and_counter_and_repeat_exactly() {
+        use rand::RngCore;
+        let a = measurement_rng(stream_key(1, 0), 5).next_u64();
+        assert_eq!(a, measurement_rng(stream_key(1, 0), 5).next_u64());
+        assert_ne!(a, measurement_rng(stream_key(2, 0), 5).next_u64());
+        assert_ne!(a, measurement_rng(stream_key(1, 0), 6).next_u64());
+        assert_ne!(a, measurement_rng(stream_key(1, 1), 5).next_u64());
+    }
+}

@@ -1,0 +1,221 @@
+//! Command-line arguments: what each verb accepts, with its defaults.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// onepix — single-pixel camera acquisition, simulation and reconstruction.
+#[derive(Debug, Parser)]
+#[command(name = "onepix", version, about, propagate_version = true)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The verbs.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run one acquisition plan on the configured devices and store the run.
+    Acquire(AcquireArgs),
+    /// Reconstruct an image from measured (I⁺, I⁻) pairs.
+    Reconstruct(ReconstructArgs),
+    /// Run a whole simulated acquisition on the physics-accurate bench.
+    Simulate(SimulateArgs),
+    /// Single-measurement photodiode figures: currents, noise terms, SNR.
+    Model(ModelArgs),
+    /// Measure how fast this machine runs onepix's kernels.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// `onepix acquire`.
+#[derive(Debug, Args)]
+pub struct AcquireArgs {
+    /// Configuration (devices, bench, `[plan]`); without one, the embedded default: the simulated
+    /// bench and a 64×64 differential plan.
+    #[arg(long, value_name = "FILE.toml")]
+    pub config: Option<PathBuf>,
+    /// Data directory of the run store (default: the config's `data_dir`, else `./onepix-runs`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print the final run record as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `onepix reconstruct`.
+#[derive(Debug, Args)]
+pub struct ReconstructArgs {
+    /// M×2 float64 .npy of (I⁺, I⁻) rows in acquisition order (row 0: pattern 0, all-on/all-off).
+    #[arg(long, value_name = "FILE.npy")]
+    pub measurements: PathBuf,
+    /// Image side N (a power of two, 2..=2048).
+    #[arg(long, value_name = "N")]
+    pub size: usize,
+    /// Ordering the rows were acquired in: natural, sequency, cake-cutting, russian-dolls, or a
+    /// file with a permutation of natural indices.
+    #[arg(long, default_value = "sequency", value_name = "NAME|FILE")]
+    pub ordering: String,
+    /// Rows are single-ended (H⁺ only; the I⁻ column is ignored).
+    #[arg(long)]
+    pub single_ended: bool,
+    /// Output directory (image.npy, image.tiff, image.png).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// `onepix model`.
+#[derive(Debug, Args)]
+pub struct ModelArgs {
+    /// Detector: det36a, det10c, or a detector TOML file.
+    #[arg(long, default_value = "det36a", value_name = "NAME|FILE.toml")]
+    pub detector: String,
+    /// Optical power on the photodiode, W.
+    #[arg(
+        long,
+        default_value_t = 42.49e-6,
+        allow_hyphen_values = true,
+        value_name = "W"
+    )]
+    pub power_w: f64,
+    /// Wavelength, m.
+    #[arg(
+        long,
+        default_value_t = 520e-9,
+        allow_hyphen_values = true,
+        value_name = "M"
+    )]
+    pub wavelength_m: f64,
+    /// Detector temperature, K.
+    #[arg(
+        long,
+        default_value_t = 298.0,
+        allow_hyphen_values = true,
+        value_name = "K"
+    )]
+    pub temperature_k: f64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Fidelity levels of the simulator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FidelityArg {
+    /// Literal per-pattern Steps 1–9 of the paper (N ≤ 64).
+    Paper,
+    /// All pattern means from one FWHT of the scene, Gaussian noise per measurement.
+    Fast,
+    /// Poisson electron counts per integration window, plus thermal noise.
+    Photon,
+    /// The cheapest level within tolerance of `photon`.
+    Auto,
+    /// No noise.
+    Noiseless,
+}
+
+/// `onepix simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Scene: a grayscale PNG (white = fully transmitting) or phantom:logo|resolution|natural.
+    #[arg(long, default_value = "phantom:logo", value_name = "PNG|phantom:NAME")]
+    pub scene: String,
+    /// Image side N (a power of two, 2..=2048).
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    pub size: usize,
+    /// Detector: det36a, det10c, or a detector TOML file.
+    #[arg(long, default_value = "det36a", value_name = "NAME|FILE.toml")]
+    pub detector: String,
+    /// Source power arriving at the DMD (P_inp, spread over the N×N macro-pixels), W.
+    #[arg(
+        long,
+        default_value_t = 42.49e-6,
+        allow_hyphen_values = true,
+        value_name = "W"
+    )]
+    pub power_w: f64,
+    /// Wavelength, m.
+    #[arg(
+        long,
+        default_value_t = 520e-9,
+        allow_hyphen_values = true,
+        value_name = "M"
+    )]
+    pub wavelength_m: f64,
+    /// Detector temperature, K.
+    #[arg(
+        long,
+        default_value_t = 298.0,
+        allow_hyphen_values = true,
+        value_name = "K"
+    )]
+    pub temperature_k: f64,
+    /// Ordering: natural, sequency, cake-cutting, russian-dolls, or a permutation file.
+    #[arg(long, default_value = "sequency", value_name = "NAME|FILE")]
+    pub ordering: String,
+    /// Sampling ratio in (0, 1]: the first ⌈ratio·N²⌉ patterns of the ordering.
+    #[arg(
+        long,
+        default_value_t = 1.0,
+        allow_hyphen_values = true,
+        value_name = "R"
+    )]
+    pub ratio: f64,
+    /// Single-ended capture (H⁺ only plus the all-on pattern).
+    #[arg(long)]
+    pub single_ended: bool,
+    /// Samples averaged per pattern.
+    #[arg(long, default_value_t = 1, value_name = "A")]
+    pub averages: u32,
+    /// Fidelity level.
+    #[arg(long, value_enum, default_value_t = FidelityArg::Fast)]
+    pub fidelity: FidelityArg,
+    /// Random seed (same seed, same bytes).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// TOML file with the optional non-ideal effects (ADC, TIA, background, contrast, …).
+    #[arg(long, value_name = "FILE.toml")]
+    pub extras: Option<PathBuf>,
+    /// Pace patterns at the DMD's real rate instead of as fast as possible.
+    #[arg(long)]
+    pub real_time: bool,
+    /// Output directory.
+    #[arg(long, default_value = "onepix-out", value_name = "DIR")]
+    pub out: PathBuf,
+    /// Print run.json to standard output.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `onepix bench …`.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Median time of one in-place FWHT.
+    Fwht(BenchFwhtArgs),
+}
+
+/// Transform precision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Precision {
+    /// 32-bit floats.
+    F32,
+    /// 64-bit floats.
+    F64,
+}
+
+/// `onepix bench fwht`.
+#[derive(Debug, Args)]
+pub struct BenchFwhtArgs {
+    /// Transform length 2^K (K in 1..=28).
+    #[arg(long, value_name = "K")]
+    pub log2: u32,
+    /// Precision.
+    #[arg(long, value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
+    /// Threads (1 = single-threaded kernel).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}

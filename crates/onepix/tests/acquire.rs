@@ -1,0 +1,167 @@
+//! `onepix acquire`: the real binary against the simulated bench, including a kill -9 mid-run.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn onepix() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_onepix"))
+}
+
+fn run_json(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap()
+}
+
+fn only_run(data: &Path) -> std::path::PathBuf {
+    let runs: Vec<_> = std::fs::read_dir(data)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
+    assert_eq!(runs.len(), 1, "{runs:?}");
+    runs[0].clone()
+}
+
+#[test]
+fn the_shipped_example_config_acquires() {
+    let data = tempfile::tempdir().unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/onepix.toml");
+    let out = onepix()
+        .args(["acquire", "--config", config, "--out"])
+        .arg(data.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = only_run(data.path());
+    let record = run_json(&run);
+    assert_eq!(record["state"], "completed");
+    assert_eq!(record["counts"]["patterns_done"], 8192);
+    for name in [
+        "image.npy",
+        "image.tiff",
+        "image.png",
+        "measurements.npy",
+        "samples.raw",
+    ] {
+        assert!(run.join(name).is_file(), "{name}");
+    }
+    // stdout is the run directory, for scripts.
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        run.display().to_string()
+    );
+}
+
+#[test]
+fn bad_config_exits_2_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("bad.toml");
+    std::fs::write(&config, "[plan]\nsize = 48\n").unwrap();
+    let out = onepix()
+        .args(["acquire", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("size"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(&config, "[bench]\nsource_power = 1\n").unwrap();
+    let out = onepix()
+        .args(["acquire", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("source_power"));
+}
+
+#[test]
+fn kill_9_mid_run_leaves_an_interrupted_run_with_its_raw_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("runs");
+    let config = dir.path().join("slow.toml");
+    // 32×32 differential at 1 ms per pattern, paced in real time: ≈2 s, in batches of 128.
+    std::fs::write(
+        &config,
+        "[plan]\nsize = 32\nexposure_s = 0.001\n[bench]\nreal_time = true\npattern_memory = 128\n",
+    )
+    .unwrap();
+    let mut child = onepix()
+        .args(["acquire", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&data)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until a few batches are on disk, then kill without warning.
+    let started = Instant::now();
+    let raw_len = |data: &Path| -> u64 {
+        std::fs::read_dir(data)
+            .ok()
+            .and_then(|mut d| d.next())
+            .and_then(|e| e.ok())
+            .and_then(|e| std::fs::metadata(e.path().join("samples.raw")).ok())
+            .map_or(0, |m| m.len())
+    };
+    while raw_len(&data) < 16 + 32 * 3 * 128 {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "no samples written"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "acquire ended before it could be killed"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let run = only_run(&data);
+    assert_eq!(run_json(&run)["state"], "running");
+    let raw_before = std::fs::read(run.join("samples.raw")).unwrap();
+
+    // The restart: the next acquire on the same store recovers it.
+    std::fs::write(dir.path().join("quick.toml"), "[plan]\nsize = 4\n").unwrap();
+    let out = onepix()
+        .args(["acquire", "--config"])
+        .arg(dir.path().join("quick.toml"))
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
+    let record = run_json(&run);
+    assert_eq!(record["state"], "interrupted");
+    let raw_after = std::fs::read(run.join("samples.raw")).unwrap();
+    assert_eq!(raw_before, raw_after, "raw samples untouched");
+    let store = onepix_acquire::RunStore::open(&data).unwrap();
+    let id = run.file_name().unwrap().to_str().unwrap();
+    let raw = store.read_raw(id).unwrap();
+    assert!(
+        raw.records.len() >= 3 * 128,
+        "{} samples",
+        raw.records.len()
+    );
+    let rebuilt = store.reconstruct_from_raw(id).unwrap();
+    let frame = rebuilt.last().unwrap();
+    assert!(!frame.complete);
+    assert!(frame.rows.len() >= 3 * 64);
+}
