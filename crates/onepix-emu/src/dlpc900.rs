@@ -1,0 +1,1148 @@
+//! Emulated DLPC900: on-the-fly mode state, LUT, ERLE image memory, and the patterns it shows.
+
+use crate::core::{Fault, Handler, Outcome, Shared};
+use onepix_core::{
+    BitMask, Modulator, Pattern, PatternBatch, Placement, SequenceTiming, TriggerMode,
+};
+use onepix_hw::dlpc900::commands::{
+    DisplayMode, LutEntry, MAIN_STATUS_SEQUENCER_RUNNING, MAX_IMAGE_CHUNK,
+};
+use onepix_hw::dlpc900::{DmdModel, PATTERN_MEMORY};
+use onepix_hw::erle::{self, Image24};
+use onepix_hw::protocol::Command;
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// Error codes the emulator reports (DLPU018 0x0100 table).
+mod code {
+    pub const DEVICE_FAILURE: u8 = 2;
+    pub const INVALID_COMMAND: u8 = 3;
+    pub const NOT_ALLOWED: u8 = 5;
+    pub const INVALID_PARAMETER: u8 = 6;
+    pub const NOT_PRESENT: u8 = 7;
+    pub const OUT_OF_RESOURCE: u8 = 8;
+    pub const BAD_COMPRESSION: u8 = 9;
+    pub const PATTERN_NUMBER: u8 = 15;
+    pub const INVALID_PATTERN: u8 = 16;
+}
+
+/// Largest image the emulator accepts in one 0x1A2A, in bytes (a 1080p raw-run image is ~6 MB).
+pub const MAX_IMAGE_BYTES: u32 = 8 << 20;
+/// Image indices accepted by 0x1A2A (DLPU018: "Image Index (0 – 17)").
+pub const MAX_IMAGE_INDEX: u8 = 17;
+
+/// The part of the mirror array the simulated optics see: an N×N grid of macro-pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OpticsView {
+    /// Grid side N.
+    pub size: usize,
+    /// Where the grid lies on the mirror array.
+    pub placement: Placement,
+}
+
+/// One pattern the emulator showed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Shown {
+    /// LUT position.
+    pub lut_index: u16,
+    /// Image index and bit plane it came from.
+    pub image_index: u16,
+    /// Bit plane.
+    pub bit_position: u8,
+    /// Exposure, in microseconds.
+    pub exposure_us: u32,
+    /// Dark time, in microseconds.
+    pub dark_time_us: u32,
+    /// The N×N mask the optics saw (`None` without an [`OpticsView`]).
+    pub mask: Option<Arc<BitMask>>,
+}
+
+struct Upload {
+    index: u8,
+    size: u32,
+    data: Vec<u8>,
+}
+
+/// The DLPC900 model behind [`EmulatedDlpc900`].
+pub struct Dlpc900Model {
+    dmd: DmdModel,
+    mode: DisplayMode,
+    running: bool,
+    lut: BTreeMap<u16, LutEntry>,
+    lut_entries: Option<(u16, u32)>,
+    uploads: [Option<Upload>; 2],
+    images: [BTreeMap<u8, Image24>; 2],
+    view: Option<OpticsView>,
+    sink: Option<Box<dyn Modulator>>,
+    shown: Vec<Shown>,
+    starts: usize,
+}
+
+impl std::fmt::Debug for Dlpc900Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dlpc900Model")
+            .field("dmd", &self.dmd)
+            .field("mode", &self.mode)
+            .field("running", &self.running)
+            .field("lut_entries", &self.lut_entries)
+            .field("shown", &self.shown.len())
+            .finish_non_exhaustive()
+    }
+}
+
+fn nack(code: u8, text: impl Into<String>) -> Outcome {
+    Outcome::Nack(code, text.into())
+}
+
+fn ack() -> Outcome {
+    Outcome::Ack(Vec::new())
+}
+
+impl Dlpc900Model {
+    fn new(dmd: DmdModel) -> Self {
+        Self {
+            dmd,
+            // DLPU018 0x1A1B reset value: 1, pre-stored pattern mode.
+            mode: DisplayMode::PreStored,
+            running: false,
+            lut: BTreeMap::new(),
+            lut_entries: None,
+            uploads: [None, None],
+            images: [BTreeMap::new(), BTreeMap::new()],
+            view: None,
+            sink: None,
+            shown: Vec::new(),
+            starts: 0,
+        }
+    }
+
+    /// Current display mode.
+    pub fn mode(&self) -> DisplayMode {
+        self.mode
+    }
+
+    /// Whether the sequencer runs.
+    pub fn running(&self) -> bool {
+        self.running
+    }
+
+    /// The LUT entries defined, by pattern index.
+    pub fn lut(&self) -> &BTreeMap<u16, LutEntry> {
+        &self.lut
+    }
+
+    /// The last LUT configuration: entries, patterns to show.
+    pub fn lut_configuration(&self) -> Option<(u16, u32)> {
+        self.lut_entries
+    }
+
+    /// The decoded images of the primary (0) or secondary (1) controller, by index.
+    pub fn images(&self, controller: usize) -> &BTreeMap<u8, Image24> {
+        &self.images[controller.min(1)]
+    }
+
+    /// Every pattern shown since creation, in display order.
+    pub fn shown(&self) -> &[Shown] {
+        &self.shown
+    }
+
+    /// Forget the shown record.
+    pub fn clear_shown(&mut self) {
+        self.shown.clear();
+    }
+
+    /// How many sequence starts succeeded.
+    pub fn starts(&self) -> usize {
+        self.starts
+    }
+
+    /// The full-array frame of image `index` (both halves joined on the DLP9000).
+    pub fn frame(&self, index: u8) -> Option<Image24> {
+        let primary = self.images[0].get(&index)?;
+        if !self.dmd.dual_controller() {
+            return Some(primary.clone());
+        }
+        let secondary = self.images[1].get(&index)?;
+        let (w, h) = (self.dmd.columns() as usize, self.dmd.rows() as usize);
+        let half = w / 2;
+        let mut full = Image24::zeros(w, h);
+        for y in 0..h {
+            let row = &mut full.pixels_mut()[y * w..(y + 1) * w];
+            row[..half].copy_from_slice(primary.row(y));
+            row[half..].copy_from_slice(secondary.row(y));
+        }
+        Some(full)
+    }
+
+    fn stop(&mut self) {
+        self.running = false;
+        if let Some(s) = self.sink.as_mut() {
+            let _ = s.stop();
+        }
+    }
+
+    fn handle_image_init(&mut self, ctrl: usize, cmd: &Command) -> Outcome {
+        if ctrl == 1 && !self.dmd.dual_controller() {
+            return nack(
+                code::INVALID_COMMAND,
+                "secondary controller commands need a dual-controller DMD",
+            );
+        }
+        if self.mode != DisplayMode::OnTheFly {
+            return nack(
+                code::NOT_ALLOWED,
+                "image load needs pattern on-the-fly mode",
+            );
+        }
+        if self.running {
+            return nack(code::NOT_ALLOWED, "image load while the sequence runs");
+        }
+        let p = &cmd.payload;
+        if p.len() != 6 {
+            return nack(
+                code::INVALID_PARAMETER,
+                "initialise image load takes 6 bytes",
+            );
+        }
+        let index = (u16::from_le_bytes([p[0], p[1]]) & 0x1F) as u8;
+        let size = u32::from_le_bytes([p[2], p[3], p[4], p[5]]);
+        if index > MAX_IMAGE_INDEX {
+            return nack(
+                code::INVALID_PARAMETER,
+                format!("image index {index}: allowed 0..=17"),
+            );
+        }
+        if !(erle::HEADER_LEN as u32..=MAX_IMAGE_BYTES).contains(&size) {
+            return nack(
+                code::OUT_OF_RESOURCE,
+                format!("image size {size} bytes: allowed 48..={MAX_IMAGE_BYTES}"),
+            );
+        }
+        self.uploads[ctrl] = Some(Upload {
+            index,
+            size,
+            data: Vec::with_capacity(size as usize),
+        });
+        ack()
+    }
+
+    fn handle_image_data(&mut self, ctrl: usize, cmd: &Command) -> Outcome {
+        if ctrl == 1 && !self.dmd.dual_controller() {
+            return nack(
+                code::INVALID_COMMAND,
+                "secondary controller commands need a dual-controller DMD",
+            );
+        }
+        let p = &cmd.payload;
+        if p.len() < 2 {
+            return nack(code::INVALID_PARAMETER, "image data needs a length");
+        }
+        let len = usize::from(u16::from_le_bytes([p[0], p[1]]) & 0x3FF);
+        if len > MAX_IMAGE_CHUNK || len > p.len() - 2 {
+            return nack(
+                code::INVALID_PARAMETER,
+                format!("chunk length {len}: allowed ≤ 504 and ≤ the data sent"),
+            );
+        }
+        let Some(up) = self.uploads[ctrl].as_mut() else {
+            return nack(
+                code::NOT_ALLOWED,
+                "image data without an initialise image load",
+            );
+        };
+        if up.data.len() + len > up.size as usize {
+            self.uploads[ctrl] = None;
+            return nack(code::INVALID_PARAMETER, "more image data than announced");
+        }
+        up.data.extend_from_slice(&p[2..2 + len]);
+        if up.data.len() < up.size as usize {
+            return ack();
+        }
+        let Some(up) = self.uploads[ctrl].take() else {
+            return ack();
+        };
+        let mut want_w = self.dmd.columns() as usize;
+        if self.dmd.dual_controller() {
+            want_w /= 2;
+        }
+        let want_h = self.dmd.rows() as usize;
+        // Check the header's size before decoding allocates it.
+        match erle::parse_header(&up.data) {
+            Err(e) => return nack(code::BAD_COMPRESSION, format!("image {}: {e}", up.index)),
+            Ok((w, h)) if (w, h) != (want_w, want_h) => {
+                return nack(
+                    code::INVALID_PARAMETER,
+                    format!("image {w}×{h}: this controller takes {want_w}×{want_h}"),
+                );
+            }
+            Ok(_) => {}
+        }
+        let image = match erle::decode(&up.data) {
+            Ok(i) => i,
+            Err(e) => return nack(code::BAD_COMPRESSION, format!("image {}: {e}", up.index)),
+        };
+        self.images[ctrl].insert(up.index, image);
+        ack()
+    }
+
+    fn handle_start(&mut self) -> Outcome {
+        if self.mode != DisplayMode::OnTheFly {
+            // Only on-the-fly images are modelled.
+            return nack(
+                code::NOT_ALLOWED,
+                "start needs pattern on-the-fly mode in the emulator",
+            );
+        }
+        let Some((entries, to_show)) = self.lut_entries else {
+            return nack(code::NOT_PRESENT, "no pattern LUT configuration");
+        };
+        let mut order = Vec::with_capacity(usize::from(entries));
+        for i in 0..entries {
+            let Some(e) = self.lut.get(&i) else {
+                return nack(code::NOT_PRESENT, format!("LUT entry {i} not defined"));
+            };
+            order.push(*e);
+        }
+        let mut frames: BTreeMap<u16, Option<Vec<u32>>> = BTreeMap::new();
+        for e in &order {
+            if let std::collections::btree_map::Entry::Vacant(v) = frames.entry(e.image_index) {
+                let Some(f) = u8::try_from(e.image_index).ok().and_then(|i| self.frame(i)) else {
+                    return nack(
+                        code::NOT_PRESENT,
+                        format!("image {} not loaded", e.image_index),
+                    );
+                };
+                let values = match self.view {
+                    Some(view) => {
+                        let planes = order
+                            .iter()
+                            .filter(|o| o.image_index == e.image_index)
+                            .fold(0u32, |acc, o| acc | 1 << o.bit_position);
+                        match view_values(&f, planes, view) {
+                            Ok(values) => Some(values),
+                            Err(t) => {
+                                return nack(
+                                    code::DEVICE_FAILURE,
+                                    format!("image {}: {t}", e.image_index),
+                                )
+                            }
+                        }
+                    }
+                    None => None,
+                };
+                v.insert(values);
+            }
+        }
+        let mut shown = Vec::with_capacity(order.len());
+        for e in &order {
+            let mask = match (&frames[&e.image_index], self.view) {
+                (Some(values), Some(view)) => {
+                    Some(Arc::new(plane_mask(values, view.size, e.bit_position)))
+                }
+                _ => None,
+            };
+            shown.push(Shown {
+                lut_index: e.pattern_index,
+                image_index: e.image_index,
+                bit_position: e.bit_position,
+                exposure_us: e.exposure_us,
+                dark_time_us: e.dark_time_us,
+                mask,
+            });
+        }
+        if let (Some(sink), Some(view)) = (self.sink.as_mut(), self.view) {
+            let batch = PatternBatch {
+                size: view.size,
+                patterns: shown
+                    .iter()
+                    .filter_map(|s| s.mask.clone())
+                    .map(Pattern::Mask)
+                    .collect(),
+                placement: Placement {
+                    origin_column: 0,
+                    origin_row: 0,
+                    macro_pixel: 1,
+                },
+            };
+            let timing = SequenceTiming {
+                exposure_s: f64::from(order[0].exposure_us) * 1e-6,
+                dark_time_s: f64::from(order[0].dark_time_us) * 1e-6,
+                trigger: if order[0].wait_for_trigger {
+                    TriggerMode::External
+                } else {
+                    TriggerMode::Internal
+                },
+            };
+            let _ = sink.stop();
+            if let Err(e) = sink.load(&batch).and_then(|_| sink.start(&timing)) {
+                return nack(code::DEVICE_FAILURE, format!("optics: {e}"));
+            }
+        }
+        self.shown.extend(shown);
+        self.starts += 1;
+        // A once-through run is shown at once (like the simulator without real time); a
+        // repeating one (0 patterns to show) keeps running until stopped.
+        self.running = to_show == 0;
+        ack()
+    }
+}
+
+/// The value of every macro-pixel of `frame` seen through `view` (N×N, row-major), checking
+/// for the bit planes in `planes` that every macro-pixel is uniform and every mirror outside the
+/// view is off. One pass per image serves its 24 patterns.
+pub fn view_values(frame: &Image24, planes: u32, view: OpticsView) -> Result<Vec<u32>, String> {
+    let n = view.size;
+    let pl = view.placement;
+    let (ox, oy, mp) = (
+        pl.origin_column as usize,
+        pl.origin_row as usize,
+        pl.macro_pixel as usize,
+    );
+    let (w, h) = (frame.width(), frame.height());
+    if n == 0 || mp == 0 || ox + n * mp > w || oy + n * mp > h {
+        return Err(format!(
+            "optics view {pl:?} for {n}×{n} does not fit the {w}×{h} array"
+        ));
+    }
+    let (x1, y1) = (ox + n * mp, oy + n * mp);
+    let mut values = vec![0u32; n * n];
+    for y in 0..h {
+        let row = frame.row(y);
+        if y < oy || y >= y1 {
+            if let Some(x) = row.iter().position(|&v| v & planes != 0) {
+                return Err(format!("mirror ({x}, {y}) outside the view is on"));
+            }
+            continue;
+        }
+        if let Some(x) = row[..ox]
+            .iter()
+            .chain(&row[x1..])
+            .position(|&v| v & planes != 0)
+        {
+            let x = if x < ox { x } else { x - ox + x1 };
+            return Err(format!("mirror ({x}, {y}) outside the view is on"));
+        }
+        let i = (y - oy) / mp;
+        for j in 0..n {
+            let block = &row[ox + j * mp..ox + (j + 1) * mp];
+            let v = block[0] & planes;
+            if block.iter().any(|&b| b & planes != v) {
+                return Err(format!("macro-pixel ({i}, {j}) is not uniform"));
+            }
+            if (y - oy) % mp == 0 {
+                values[i * n + j] = v;
+            } else if values[i * n + j] != v {
+                return Err(format!("macro-pixel ({i}, {j}) is not uniform"));
+            }
+        }
+    }
+    Ok(values)
+}
+
+/// Bit plane `bit` of [`view_values`] output as an N×N mask.
+pub fn plane_mask(values: &[u32], n: usize, bit: u8) -> BitMask {
+    let mut mask = BitMask::zeros(n);
+    for i in 0..n {
+        for j in 0..n {
+            mask.set(i, j, values[i * n + j] >> bit & 1 == 1);
+        }
+    }
+    mask
+}
+
+impl Handler for Dlpc900Model {
+    fn handle(&mut self, cmd: &Command) -> Outcome {
+        let p = &cmd.payload;
+        match (cmd.command, cmd.is_read()) {
+            (0x0205, true) => {
+                // Application 6.1.0, API 5.0.0 (a plausible current firmware).
+                Outcome::Ack(vec![0, 0, 1, 6, 0, 0, 0, 5, 0, 0, 0, 0, 0, 0, 0, 0])
+            }
+            (0x0206, true) => {
+                let mut d = vec![self.dmd.hardware_code()];
+                let mut tag = b"onepix-emu DLPC900".to_vec();
+                tag.resize(31, 0);
+                d.extend_from_slice(&tag);
+                Outcome::Ack(d)
+            }
+            (0x1A0A, true) | (0x1A0B, true) => Outcome::Ack(vec![0x01]),
+            (0x1A0C, true) => Outcome::Ack(vec![if self.running {
+                MAIN_STATUS_SEQUENCER_RUNNING
+            } else {
+                0
+            }]),
+            (0x1A1B, true) => Outcome::Ack(vec![self.mode as u8]),
+            (0x1A1B, false) => {
+                if self.running {
+                    return nack(
+                        code::NOT_ALLOWED,
+                        "display mode change while the sequence runs: stop first",
+                    );
+                }
+                match p.first().copied().and_then(DisplayMode::from_byte) {
+                    Some(m) if p.len() == 1 => {
+                        self.mode = m;
+                        ack()
+                    }
+                    _ => nack(code::INVALID_PARAMETER, "display mode: one byte 0..=3"),
+                }
+            }
+            (0x1A24, false) => match p.as_slice() {
+                [0] => {
+                    self.stop();
+                    ack()
+                }
+                [1] => {
+                    self.running = false;
+                    ack()
+                }
+                [2] => self.handle_start(),
+                _ => nack(code::INVALID_PARAMETER, "start/stop: one byte 0..=2"),
+            },
+            (0x1A34, false) => {
+                if self.mode != DisplayMode::OnTheFly && self.mode != DisplayMode::PreStored {
+                    return nack(code::NOT_ALLOWED, "LUT definition needs a pattern mode");
+                }
+                if self.running {
+                    return nack(code::NOT_ALLOWED, "LUT definition while the sequence runs");
+                }
+                let Ok(bytes) = <[u8; 12]>::try_from(p.as_slice()) else {
+                    return nack(code::INVALID_PARAMETER, "LUT definition takes 12 bytes");
+                };
+                let e = LutEntry::from_bytes(&bytes);
+                if usize::from(e.pattern_index) >= PATTERN_MEMORY {
+                    return nack(
+                        code::PATTERN_NUMBER,
+                        format!("pattern index {}: allowed 0..400", e.pattern_index),
+                    );
+                }
+                if e.bit_depth != 1 || e.bit_position > 23 {
+                    return nack(
+                        code::INVALID_PATTERN,
+                        "the emulator shows 1-bit patterns, bit position 0..=23",
+                    );
+                }
+                self.lut.insert(e.pattern_index, e);
+                ack()
+            }
+            (0x1A31, false) => {
+                if self.running {
+                    return nack(
+                        code::NOT_ALLOWED,
+                        "LUT configuration while the sequence runs",
+                    );
+                }
+                if p.len() != 6 {
+                    return nack(code::INVALID_PARAMETER, "LUT configuration takes 6 bytes");
+                }
+                let entries = u16::from_le_bytes([p[0], p[1]]) & 0x7FF;
+                let to_show = u32::from_le_bytes([p[2], p[3], p[4], p[5]]);
+                if entries == 0 || usize::from(entries) > PATTERN_MEMORY {
+                    return nack(
+                        code::INVALID_PARAMETER,
+                        format!("{entries} LUT entries: allowed 1..=400"),
+                    );
+                }
+                self.lut_entries = Some((entries, to_show));
+                ack()
+            }
+            (0x1A2A, false) => self.handle_image_init(0, cmd),
+            (0x1A2C, false) => self.handle_image_init(1, cmd),
+            (0x1A2B, false) => self.handle_image_data(0, cmd),
+            (0x1A2D, false) => self.handle_image_data(1, cmd),
+            (0x0200, false) | (0x0201, false) if p.len() == 1 => ack(),
+            (c, _) => nack(
+                code::INVALID_COMMAND,
+                format!("command {c:#06x} not emulated"),
+            ),
+        }
+    }
+}
+
+/// An emulated DLPC900 speaking USB HID reports: hand a clone to the driver as its transport.
+pub type EmulatedDlpc900 = Shared<Dlpc900Model>;
+
+impl EmulatedDlpc900 {
+    /// A controller driving `dmd`, as after power-up (pre-stored pattern mode), nothing loaded.
+    pub fn dlpc900(dmd: DmdModel) -> Self {
+        Shared::new(Dlpc900Model::new(dmd))
+    }
+
+    /// Let the optics see `view`: every shown pattern is turned into an N×N mask (strictly:
+    /// macro-pixels uniform, every mirror outside off).
+    pub fn with_view(self, view: OpticsView) -> Self {
+        self.lock().handler.view = Some(view);
+        self
+    }
+
+    /// Also load and start `sink` (e.g. a simulated modulator on an N×N scene) with the masks
+    /// of every run, so the simulated photodiode sees exactly what the mirrors show.
+    pub fn with_optics(self, view: OpticsView, sink: Box<dyn Modulator>) -> Self {
+        {
+            let mut core = self.lock();
+            core.handler.view = Some(view);
+            core.handler.sink = Some(sink);
+        }
+        self
+    }
+
+    /// Inject a fault.
+    pub fn inject(&self, fault: Fault) {
+        self.lock().inject(fault);
+    }
+
+    /// The masks shown so far (needs a view), in display order.
+    pub fn shown_masks(&self) -> Vec<Arc<BitMask>> {
+        self.lock()
+            .handler
+            .shown
+            .iter()
+            .filter_map(|s| s.mask.clone())
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use onepix_core::{DeviceErrorKind, Ordering, Polarity};
+    use onepix_hw::dlpc900::{default_placement, Dlpc900, Dlpc900Config};
+    use onepix_hw::HidTransport;
+    use proptest::prelude::*;
+    use std::time::Duration;
+
+    fn driver(emu: &EmulatedDlpc900, dmd: DmdModel) -> Dlpc900<EmulatedDlpc900> {
+        let config = Dlpc900Config {
+            dmd,
+            timeout: Duration::from_millis(10),
+            ..Dlpc900Config::default()
+        };
+        Dlpc900::new(emu.clone(), config).unwrap()
+    }
+
+    fn timing() -> SequenceTiming {
+        SequenceTiming {
+            exposure_s: 200e-6,
+            dark_time_s: 50e-6,
+            trigger: TriggerMode::Internal,
+        }
+    }
+
+    fn differential(indices: &[u32]) -> Vec<Pattern> {
+        indices
+            .iter()
+            .flat_map(|&index| {
+                [Polarity::Positive, Polarity::Negative]
+                    .map(|polarity| Pattern::Walsh { index, polarity })
+            })
+            .collect()
+    }
+
+    /// Upload a plan batch by batch as the engine would and return the masks shown.
+    fn run_plan(
+        emu: &EmulatedDlpc900,
+        dmd: DmdModel,
+        n: usize,
+        patterns: &[Pattern],
+    ) -> Vec<Arc<BitMask>> {
+        let mut dmd_driver = driver(emu, dmd);
+        let memory = dmd_driver.describe().pattern_memory;
+        let placement = default_placement(n as u32, dmd).unwrap();
+        for chunk in patterns.chunks(memory) {
+            let batch = PatternBatch {
+                size: n,
+                patterns: chunk.to_vec(),
+                placement,
+            };
+            dmd_driver.load(&batch).unwrap();
+            dmd_driver.start(&timing()).unwrap();
+            dmd_driver.stop().unwrap();
+        }
+        emu.shown_masks()
+    }
+
+    #[test]
+    fn whole_differential_plans_show_exactly_the_engine_masks_in_order() {
+        let n = 16;
+        for ordering in [Ordering::Natural, Ordering::Sequency] {
+            let dmd = DmdModel::Dlp6500;
+            let view = OpticsView {
+                size: n,
+                placement: default_placement(n as u32, dmd).unwrap(),
+            };
+            let emu = EmulatedDlpc900::dlpc900(dmd).with_view(view);
+            let patterns = differential(&ordering.indices(n).unwrap());
+            assert_eq!(patterns.len(), 512);
+            let shown = run_plan(&emu, dmd, n, &patterns);
+            assert_eq!(shown.len(), patterns.len(), "{ordering:?}");
+            for (i, (s, p)) in shown.iter().zip(&patterns).enumerate() {
+                assert_eq!(**s, p.to_mask(n), "{ordering:?} pattern {i}");
+            }
+            let core = emu.lock();
+            // Two batches (400 + 112), each started once; timing from start() reached the LUT.
+            assert_eq!(core.handler.starts(), 2);
+            assert_eq!(core.handler.lut_configuration(), Some((112, 112)));
+            let e = core.handler.lut()[&111];
+            assert_eq!(
+                (e.exposure_us, e.dark_time_us, e.image_index, e.bit_position),
+                (200, 50, 4, 15)
+            );
+            assert_eq!(core.handler.mode(), DisplayMode::OnTheFly);
+        }
+    }
+
+    #[test]
+    fn image_chunks_go_without_a_reply_except_the_last() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let patterns = differential(&(0..30).collect::<Vec<_>>());
+        let mut d = driver(&emu, dmd);
+        let batch = PatternBatch {
+            size: 8,
+            patterns,
+            placement: default_placement(8, dmd).unwrap(),
+        };
+        d.load(&batch).unwrap();
+        let core = emu.lock();
+        let seen = core.commands_seen();
+        let chunks: Vec<bool> = seen.iter().filter(|c| c.0 == 0x1A2B).map(|c| c.1).collect();
+        let images = seen.iter().filter(|c| c.0 == 0x1A2A).count();
+        assert_eq!(images, 3); // 60 patterns → 3 images
+        assert!(chunks.len() > images, "several chunks per image");
+        assert_eq!(chunks.iter().filter(|&&reply| reply).count(), images);
+        // Images are uploaded in reverse order (DLPU018) and all decode.
+        assert_eq!(
+            core.handler.images(0).keys().copied().collect::<Vec<_>>(),
+            vec![0, 1, 2]
+        );
+        // Mode was set after a stop.
+        let stop = seen.iter().position(|c| c.0 == 0x1A24).unwrap();
+        let mode = seen.iter().position(|c| c.0 == 0x1A1B).unwrap();
+        assert!(stop < mode);
+    }
+
+    #[test]
+    fn dlp9000_splits_between_primary_and_secondary() {
+        let n = 8;
+        let dmd = DmdModel::Dlp9000;
+        let placement = default_placement(n as u32, dmd).unwrap();
+        let view = OpticsView { size: n, placement };
+        let emu = EmulatedDlpc900::dlpc900(dmd).with_view(view);
+        let patterns = differential(&Ordering::Sequency.indices(n).unwrap()[..20]);
+        let shown = run_plan(&emu, dmd, n, &patterns);
+        assert_eq!(shown.len(), 40);
+        for (s, p) in shown.iter().zip(&patterns) {
+            assert_eq!(**s, p.to_mask(n));
+        }
+        let core = emu.lock();
+        assert_eq!(core.handler.images(0)[&0].width(), 1280);
+        assert_eq!(core.handler.images(1)[&1].width(), 1280);
+        assert!(core.commands_seen().iter().any(|c| c.0 == 0x1A2D));
+    }
+
+    #[test]
+    fn secondary_commands_are_refused_on_a_single_controller() {
+        let emu = EmulatedDlpc900::dlpc900(DmdModel::Dlp6500);
+        let mut d = driver(&emu, DmdModel::Dlp6500);
+        d.send_command(&onepix_hw::dlpc900::commands::SetDisplayMode(
+            DisplayMode::OnTheFly,
+        ))
+        .unwrap();
+        let err = d
+            .send_command(&onepix_hw::dlpc900::commands::InitImageLoad {
+                controller: onepix_hw::dlpc900::commands::Controller::Secondary,
+                image_index: 0,
+                size_bytes: 100,
+            })
+            .unwrap_err();
+        assert!(
+            matches!(err, onepix_hw::DlpcError::Nack { code: Some(3), .. }),
+            "{err}"
+        );
+    }
+
+    fn small_batch(dmd: DmdModel) -> PatternBatch {
+        PatternBatch {
+            size: 4,
+            patterns: differential(&[0, 1, 2]),
+            placement: default_placement(4, dmd).unwrap(),
+        }
+    }
+
+    #[test]
+    fn nack_is_read_back_with_code_and_text() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let mut d = driver(&emu, dmd);
+        emu.inject(Fault::Nack {
+            command: 0x1A34,
+            code: 14,
+        });
+        let err = d.load(&small_batch(dmd)).unwrap_err();
+        assert_eq!(err.kind(), DeviceErrorKind::DeviceReported);
+        assert_eq!(err.code(), Some(14));
+        assert_eq!(err.operation(), "load");
+        assert!(err.to_string().contains("0x1A34"), "{err}");
+        assert!(err.to_string().contains("injected fault"), "{err}");
+        // Nothing loaded: start is refused by the driver.
+        assert_eq!(
+            d.start(&timing()).unwrap_err().kind(),
+            DeviceErrorKind::InvalidConfiguration
+        );
+    }
+
+    #[test]
+    fn disconnect_mid_upload_is_disconnected() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let mut d = driver(&emu, dmd);
+        // Past stop, mode, 6 LUT entries + config and the first image init: inside the data.
+        emu.inject(Fault::DisconnectAfter { reports: 40 });
+        let err = d.load(&small_batch(dmd)).unwrap_err();
+        assert_eq!(err.kind(), DeviceErrorKind::Disconnected);
+        assert!(err.to_string().contains("0x1A2B"), "{err}");
+    }
+
+    #[test]
+    fn stalled_reply_times_out() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let mut d = driver(&emu, dmd);
+        d.load(&small_batch(dmd)).unwrap();
+        emu.inject(Fault::Stall { command: 0x1A24 });
+        let err = d.start(&timing()).unwrap_err();
+        assert_eq!(err.kind(), DeviceErrorKind::Timeout);
+    }
+
+    #[test]
+    fn mode_change_while_running_is_nacked_and_load_refuses_while_running() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let mut d = driver(&emu, dmd);
+        d.load(&small_batch(dmd)).unwrap();
+        // A repeating sequence keeps running.
+        d.send_command(&onepix_hw::dlpc900::commands::LutConfiguration {
+            entries: 6,
+            patterns_to_show: 0,
+        })
+        .unwrap();
+        d.send_command(&onepix_hw::dlpc900::commands::PatternStartStop(
+            onepix_hw::dlpc900::commands::SequenceAction::Start,
+        ))
+        .unwrap();
+        assert_eq!(d.main_status().unwrap() & MAIN_STATUS_SEQUENCER_RUNNING, 2);
+        let err = d
+            .send_command(&onepix_hw::dlpc900::commands::SetDisplayMode(
+                DisplayMode::Video,
+            ))
+            .unwrap_err();
+        assert!(
+            matches!(err, onepix_hw::DlpcError::Nack { code: Some(5), .. }),
+            "{err}"
+        );
+        d.stop().unwrap();
+        d.stop().unwrap();
+        assert!(!emu.lock().handler.running());
+    }
+
+    #[test]
+    fn bad_batches_are_refused_before_any_io() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let mut d = driver(&emu, dmd);
+        let before = emu.lock().commands_seen().len();
+        let mut b = small_batch(dmd);
+        b.placement.macro_pixel = 300;
+        assert_eq!(
+            d.load(&b).unwrap_err().kind(),
+            DeviceErrorKind::InvalidConfiguration
+        );
+        let mut b = small_batch(dmd);
+        b.patterns = vec![
+            Pattern::Walsh {
+                index: 0,
+                polarity: Polarity::Positive
+            };
+            401
+        ];
+        assert_eq!(
+            d.load(&b).unwrap_err().kind(),
+            DeviceErrorKind::InvalidConfiguration
+        );
+        let mut b = small_batch(dmd);
+        b.patterns.push(Pattern::Walsh {
+            index: 16,
+            polarity: Polarity::Positive,
+        });
+        assert_eq!(
+            d.load(&b).unwrap_err().kind(),
+            DeviceErrorKind::InvalidConfiguration
+        );
+        assert_eq!(emu.lock().commands_seen().len(), before);
+        d.load(&small_batch(dmd)).unwrap();
+        let fast = SequenceTiming {
+            exposure_s: 50e-6,
+            ..timing()
+        };
+        assert_eq!(
+            d.start(&fast).unwrap_err().kind(),
+            DeviceErrorKind::InvalidConfiguration
+        );
+    }
+
+    #[test]
+    fn load_after_a_finished_run_needs_no_stop_but_a_running_one_does() {
+        let dmd = DmdModel::Dlp6500;
+        let emu = EmulatedDlpc900::dlpc900(dmd);
+        let mut d = driver(&emu, dmd);
+        d.load(&small_batch(dmd)).unwrap();
+        d.start(&timing()).unwrap();
+        // The once-through run is over (main status: sequencer stopped): load is allowed.
+        d.load(&small_batch(dmd)).unwrap();
+        d.start(&timing()).unwrap();
+        emu.lock().handler.running = true;
+        assert_eq!(
+            d.load(&small_batch(dmd)).unwrap_err().kind(),
+            DeviceErrorKind::InvalidConfiguration
+        );
+        d.stop().unwrap();
+        d.load(&small_batch(dmd)).unwrap();
+        assert_eq!(emu.lock().handler.starts(), 2);
+    }
+
+    #[test]
+    fn open_refuses_a_dmd_model_that_does_not_match_the_hardware() {
+        let emu = EmulatedDlpc900::dlpc900(DmdModel::Dlp9000);
+        let config = Dlpc900Config {
+            dmd: DmdModel::Dlp6500,
+            ..Dlpc900Config::default()
+        };
+        let err = Dlpc900::new(emu.clone(), config).unwrap_err();
+        assert!(err.to_string().contains("dmd = Dlp6500"), "{err}");
+        let d = driver(&emu, DmdModel::Dlp9000);
+        assert_eq!(d.hardware().tag, "onepix-emu DLPC900");
+    }
+
+    #[test]
+    fn describe_reports_the_documented_memory() {
+        let emu = EmulatedDlpc900::dlpc900(DmdModel::Dlp6500);
+        let info = driver(&emu, DmdModel::Dlp6500).describe();
+        assert_eq!(info.pattern_memory, 400);
+        assert_eq!((info.columns, info.rows), (1920, 1080));
+        assert!((info.min_exposure_s - 105e-6).abs() < 1e-12);
+        assert!(info.model.contains("6.1.0"), "{}", info.model);
+    }
+
+    #[test]
+    fn corrupt_image_is_nacked_with_compression_error() {
+        use onepix_hw::dlpc900::commands::{Controller, ImageData, InitImageLoad, SetDisplayMode};
+        let emu = EmulatedDlpc900::dlpc900(DmdModel::Dlp6500);
+        let mut d = driver(&emu, DmdModel::Dlp6500);
+        d.send_command(&SetDisplayMode(DisplayMode::OnTheFly))
+            .unwrap();
+        let mut img = erle::encode(&Image24::zeros(1920, 1080));
+        img[25] = 1;
+        d.send_command(&InitImageLoad {
+            controller: Controller::Primary,
+            image_index: 0,
+            size_bytes: img.len() as u32,
+        })
+        .unwrap();
+        let mut last = Ok(());
+        for chunk in img.chunks(504) {
+            last = d.send_command(&ImageData {
+                controller: Controller::Primary,
+                chunk,
+            });
+        }
+        assert!(
+            matches!(last, Err(onepix_hw::DlpcError::Nack { code: Some(9), .. })),
+            "{last:?}"
+        );
+    }
+
+    #[test]
+    fn view_is_strict_about_stray_and_partial_mirrors() {
+        let view = OpticsView {
+            size: 2,
+            placement: Placement {
+                origin_column: 2,
+                origin_row: 1,
+                macro_pixel: 2,
+            },
+        };
+        let mut img = Image24::zeros(8, 6);
+        // Macro-pixel (0, 1) on in plane 3: mirrors x 4..6, y 1..3.
+        for (x, y) in [(4, 1), (5, 1), (4, 2), (5, 2)] {
+            img.pixels_mut()[y * 8 + x] = 1 << 3;
+        }
+        let v = view_values(&img, 1 << 3, view).unwrap();
+        assert_eq!(v, vec![0, 8, 0, 0]);
+        let m = plane_mask(&v, 2, 3);
+        assert!(m.get(0, 1) && !m.get(0, 0) && m.count_on() == 1);
+        let mut partial = img.clone();
+        partial.pixels_mut()[2 * 8 + 5] = 0;
+        assert!(view_values(&partial, 1 << 3, view)
+            .unwrap_err()
+            .contains("not uniform"));
+        let mut stray = img.clone();
+        stray.pixels_mut()[5 * 8 + 7] = 1 << 3;
+        assert!(view_values(&stray, 1 << 3, view)
+            .unwrap_err()
+            .contains("outside"));
+        // Stray light in a plane not shown does not matter.
+        assert!(view_values(&stray, 1 << 2, view).is_ok());
+    }
+
+    #[test]
+    fn simulated_photodiode_sees_what_the_mirrors_show() {
+        use onepix_core::Detector;
+        use onepix_sim::{BenchConfig, OpticalBench, Scene};
+        let n = 16;
+        let dmd = DmdModel::Dlp6500;
+        let scene = Scene::phantom("logo", n).unwrap();
+        let config = BenchConfig::new(
+            scene,
+            onepix_physics::DetectorSpec::builtin("det36a").unwrap(),
+        );
+        let patterns = differential(&Ordering::Sequency.indices(n).unwrap()[..100]);
+        // Through the driver and the emulated controller.
+        let bench = OpticalBench::new(config.clone()).unwrap();
+        let (sim_dmd, mut det) = bench.pair();
+        let view = OpticsView {
+            size: n,
+            placement: default_placement(n as u32, dmd).unwrap(),
+        };
+        let emu = EmulatedDlpc900::dlpc900(dmd).with_optics(view, Box::new(sim_dmd));
+        det.arm(patterns.len() as u64).unwrap();
+        run_plan(&emu, dmd, n, &patterns);
+        let mut via_emu = Vec::new();
+        while via_emu.len() < patterns.len() {
+            let want = patterns.len() - via_emu.len();
+            assert!(
+                det.read(&mut via_emu, want, Duration::from_millis(500))
+                    .unwrap()
+                    > 0
+            );
+        }
+        // Directly on the simulated DMD with the Walsh patterns.
+        let bench = OpticalBench::new(config).unwrap();
+        let (mut direct_dmd, mut det) = bench.pair();
+        det.arm(patterns.len() as u64).unwrap();
+        let batch = PatternBatch {
+            size: n,
+            patterns: patterns.clone(),
+            placement: Placement {
+                origin_column: 0,
+                origin_row: 0,
+                macro_pixel: 1,
+            },
+        };
+        direct_dmd.load(&batch).unwrap();
+        direct_dmd.start(&timing()).unwrap();
+        let mut direct = Vec::new();
+        while direct.len() < patterns.len() {
+            let want = patterns.len() - direct.len();
+            assert!(
+                det.read(&mut direct, want, Duration::from_millis(500))
+                    .unwrap()
+                    > 0
+            );
+        }
+        for (a, b) in via_emu.iter().zip(&direct) {
+            assert_eq!(a.sequence, b.sequence);
+            assert!(
+                (a.value - b.value).abs() <= 1e-9 * a.value.abs().max(b.value.abs()) + 1e-18,
+                "{a:?} vs {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn engine_acquisition_through_the_driver_matches_the_simulated_dmd() {
+        use onepix_acquire::{Engine, EngineOptions, Plan, RunState, RunStore};
+        use onepix_core::Detector;
+        use onepix_sim::{BenchConfig, OpticalBench, Scene};
+        let n = 16;
+        let config = BenchConfig::new(
+            Scene::phantom("logo", n).unwrap(),
+            onepix_physics::DetectorSpec::builtin("det36a").unwrap(),
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let store = RunStore::open(dir.path()).unwrap();
+        let plan = Plan::new(n);
+        // The real driver over the emulated controller, lighting the simulated photodiode.
+        let bench = OpticalBench::new(config.clone()).unwrap();
+        let (sim_dmd, det) = bench.pair();
+        let dmd = DmdModel::Dlp6500;
+        let view = OpticsView {
+            size: n,
+            placement: default_placement(n as u32, dmd).unwrap(),
+        };
+        let emu = EmulatedDlpc900::dlpc900(dmd).with_optics(view, Box::new(sim_dmd));
+        let driver = driver(&emu, dmd);
+        let v = plan.validate(&driver.describe(), &det.describe()).unwrap();
+        let via = Engine::start(
+            &store,
+            v,
+            Box::new(driver),
+            Box::new(det),
+            EngineOptions::default(),
+        )
+        .unwrap()
+        .join()
+        .unwrap();
+        assert_eq!(via.state(), RunState::Completed, "{:?}", via.error);
+        // The simulated DMD directly.
+        let (m, d) = OpticalBench::new(config).unwrap().pair();
+        let v = plan.validate(&m.describe(), &d.describe()).unwrap();
+        let direct = Engine::start(
+            &store,
+            v,
+            Box::new(m),
+            Box::new(d),
+            EngineOptions::default(),
+        )
+        .unwrap()
+        .join()
+        .unwrap();
+        assert_eq!(via.order, direct.order);
+        assert_eq!(via.measurements.len(), n * n);
+        for (a, b) in via.measurements.iter().zip(&direct.measurements) {
+            for k in 0..2 {
+                assert!(
+                    (a[k] - b[k]).abs() <= 1e-9 * a[k].abs().max(b[k].abs()) + 1e-18,
+                    "{a:?} vs {b:?}"
+                );
+            }
+        }
+        // 512 patterns in batches of at most 400, each shown exactly once.
+        assert_eq!(emu.shown_masks().len(), 2 * n * n);
+        assert!(emu.lock().handler.starts() >= 2);
+    }
+
+    proptest! {
+        #[test]
+        fn emulator_packet_parser_never_panics(bytes in proptest::collection::vec(any::<u8>(), 64..=64 * 24)) {
+            let mut emu = EmulatedDlpc900::dlpc900(DmdModel::Dlp9000);
+            for c in bytes.chunks_exact(64) {
+                let r: [u8; 64] = c.try_into().unwrap();
+                let _ = emu.write(&r);
+                let _ = emu.read(Duration::ZERO);
+            }
+        }
+
+        #[test]
+        fn emulator_survives_random_commands_with_valid_framing(
+            cmds in proptest::collection::vec((0x1A20u16..0x1A36, proptest::collection::vec(any::<u8>(), 0..40)), 1..30)
+        ) {
+            let mut emu = EmulatedDlpc900::dlpc900(DmdModel::Dlp6500);
+            for (i, (c, payload)) in cmds.iter().enumerate() {
+                for r in onepix_hw::protocol::frame(0x40, i as u8, *c, payload).unwrap() {
+                    emu.write(&r).unwrap();
+                }
+                let _ = emu.read(Duration::ZERO);
+            }
+        }
+    }
+}

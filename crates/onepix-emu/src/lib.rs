@@ -1,0 +1,19 @@
+//! onepix-emu: emulated TI DLPC900 / DLPC350 controllers that speak the real USB HID protocol,
+//! so the real drivers in onepix-hw run byte for byte in CI.
+//!
+//! Each emulator implements [`onepix_hw::HidTransport`] from the device side: it reassembles
+//! multi-report commands, acks or nacks them as the controller does (error code and text
+//! readable with 0x0100 / 0x0101), keeps the mode, LUT and image memory, decodes uploaded ERLE
+//! images back to bit planes and, when started, shows exactly those planes in LUT order —
+//! recorded, and optionally fed as `Pattern::Mask` batches to a simulated modulator
+//! ([`EmulatedDlpc900::with_optics`]). Faults ([`Fault`]) inject nacks, disconnects and stalls.
+#![deny(missing_docs)]
+
+pub mod core;
+pub mod dlpc350;
+pub mod dlpc900;
+
+pub use crate::core::{Fault, Handler, Outcome};
+
+pub use dlpc350::EmulatedDlpc350;
+pub use dlpc900::{EmulatedDlpc900, OpticsView, Shown};

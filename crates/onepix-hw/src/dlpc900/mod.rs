@@ -1,0 +1,562 @@
+//! DLPC900 (LightCrafter 6500 / 9000) driver: a [`Modulator`] in pattern-on-the-fly mode.
+//!
+//! `load` stops the sequencer, switches to on-the-fly mode once, writes one LUT entry per pattern
+//! (pattern `p` is bit plane `p % 24` of image `p / 24`) and the LUT configuration, then uploads
+//! the packed, ERLE-compressed images in reverse order (as DLPU018 requires) in 504-byte chunks
+//! sent without a reply; only the last chunk of each image asks for one, so a bad image is
+//! nacked without a round trip per chunk. `start` rewrites the LUT timing if it changed and
+//! starts the sequence once through.
+
+pub mod commands;
+
+use crate::erle::{self, Image24};
+use crate::error::DlpcError;
+use crate::protocol::{Request, Session, Target, DEFAULT_TIMEOUT};
+use crate::transport::{hid, HidTransport, HidapiTransport};
+use commands::*;
+use onepix_core::{
+    DeviceError, Modulator, ModulatorInfo, Pattern, PatternBatch, Placement, SequenceTiming,
+    TriggerMode,
+};
+use std::time::Duration;
+
+/// Device name used in errors.
+const DEVICE: &str = "DLPC900";
+
+/// Binary patterns one 24-bit image carries.
+pub const PATTERNS_PER_IMAGE: usize = 24;
+
+/// Pattern memory in on-the-fly mode: 400 one-bit patterns (DLPU018 0x1A31 "range 1 through
+/// 400 for all other DMDs"; TI E2E: "the DDR memory … can store 400 1-bit patterns").
+pub const PATTERN_MEMORY: usize = 400;
+
+/// Shortest 1-bit exposure, in microseconds (≈ 9.5 kHz).
+pub const MIN_EXPOSURE_US: u32 = 105;
+
+/// Which DMD the controller drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DmdModel {
+    /// DLP6500 (LightCrafter 6500): 1920×1080, one controller.
+    Dlp6500,
+    /// DLP9000 (LightCrafter 9000): 2560×1600, split between a primary (left half) and a
+    /// secondary (right half) controller.
+    Dlp9000,
+}
+
+impl DmdModel {
+    /// Mirror columns.
+    pub fn columns(self) -> u32 {
+        match self {
+            Self::Dlp6500 => 1920,
+            Self::Dlp9000 => 2560,
+        }
+    }
+
+    /// Mirror rows.
+    pub fn rows(self) -> u32 {
+        match self {
+            Self::Dlp6500 => 1080,
+            Self::Dlp9000 => 1600,
+        }
+    }
+
+    /// Whether images are split between two controllers.
+    pub fn dual_controller(self) -> bool {
+        self == Self::Dlp9000
+    }
+
+    /// The hardware byte 0x0206 reports for this DMD.
+    pub fn hardware_code(self) -> u8 {
+        match self {
+            Self::Dlp6500 => 1,
+            Self::Dlp9000 => 2,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::Dlp6500 => "DLPC900 (DLP6500)",
+            Self::Dlp9000 => "DLPC900 ×2 (DLP9000)",
+        }
+    }
+}
+
+/// Driver settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dlpc900Config {
+    /// The DMD attached.
+    pub dmd: DmdModel,
+    /// Reply timeout.
+    pub timeout: Duration,
+    /// LED select bits written in every LUT entry (7 = all).
+    pub leds: u8,
+}
+
+impl Default for Dlpc900Config {
+    fn default() -> Self {
+        Self {
+            dmd: DmdModel::Dlp6500,
+            timeout: DEFAULT_TIMEOUT,
+            leds: 7,
+        }
+    }
+}
+
+/// LUT timing as written to the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct LutTiming {
+    exposure_us: u32,
+    dark_time_us: u32,
+    trigger: TriggerMode,
+}
+
+/// The DLPC900 driver over any [`HidTransport`].
+#[derive(Debug)]
+pub struct Dlpc900<T> {
+    session: Session<T>,
+    config: Dlpc900Config,
+    firmware: Firmware,
+    hardware: HardwareInfo,
+    on_the_fly: bool,
+    loaded: Option<(usize, LutTiming)>,
+    running: bool,
+}
+
+/// The placement the engine should use for an `n`×`n` pattern on `dmd`: the largest centred
+/// square of whole macro-pixels.
+pub fn default_placement(n: u32, dmd: DmdModel) -> Option<Placement> {
+    Placement::centred(n, dmd.columns(), dmd.rows())
+}
+
+impl Dlpc900<HidapiTransport> {
+    /// Open the first attached DLPC900 (0451:c900).
+    pub fn open_usb(config: Dlpc900Config) -> Result<Self, DlpcError> {
+        let t = HidapiTransport::open(hid::TI_VID, hid::DLPC900_PID).map_err(|source| {
+            DlpcError::Transport {
+                command: "open",
+                source,
+            }
+        })?;
+        Self::new(t, config)
+    }
+
+    /// Open the DLPC900 at an OS path.
+    pub fn open_usb_path(path: &str, config: Dlpc900Config) -> Result<Self, DlpcError> {
+        let t = HidapiTransport::open_path(path).map_err(|source| DlpcError::Transport {
+            command: "open",
+            source,
+        })?;
+        Self::new(t, config)
+    }
+}
+
+fn to_us(field: &'static str, seconds: f64, min_us: u32) -> Result<u32, DlpcError> {
+    let us = (seconds * 1e6).round();
+    if !(us.is_finite() && us >= f64::from(min_us) && us <= f64::from(MAX_TIME_US)) {
+        return Err(DlpcError::invalid(
+            field,
+            format!("{seconds} s"),
+            format!("{min_us} µs ..= {MAX_TIME_US} µs"),
+        ));
+    }
+    Ok(us as u32)
+}
+
+impl<T: HidTransport> Dlpc900<T> {
+    /// Wrap a transport and check the controller answers (reads its firmware version).
+    pub fn new(transport: T, config: Dlpc900Config) -> Result<Self, DlpcError> {
+        if config.leds > 7 {
+            return Err(DlpcError::invalid("leds", config.leds, "0..=7"));
+        }
+        let mut session = Session::new(transport, Target::Dlpc900, config.timeout);
+        let firmware = session.send_command(&FirmwareVersion)?;
+        let hardware = session.send_command(&FirmwareTag)?;
+        // Only the DMDs this driver knows are checked; other codes are other hardware.
+        if matches!(hardware.hardware, 1 | 2) && hardware.hardware != config.dmd.hardware_code() {
+            return Err(DlpcError::invalid(
+                "dmd",
+                format!("{:?}", config.dmd),
+                format!(
+                    "the attached hardware (0x0206 reports code {}: {})",
+                    hardware.hardware, hardware.tag
+                ),
+            ));
+        }
+        Ok(Self {
+            session,
+            config,
+            firmware,
+            hardware,
+            on_the_fly: false,
+            loaded: None,
+            running: false,
+        })
+    }
+
+    /// The firmware revisions read at open.
+    pub fn firmware(&self) -> Firmware {
+        self.firmware
+    }
+
+    /// The hardware configuration and firmware tag read at open.
+    pub fn hardware(&self) -> &HardwareInfo {
+        &self.hardware
+    }
+
+    /// The driver settings.
+    pub fn config(&self) -> Dlpc900Config {
+        self.config
+    }
+
+    /// Send any command and wait for its reply.
+    pub fn send_command<R: Request>(&mut self, request: &R) -> Result<R::Response, DlpcError> {
+        self.session.send_command(request)
+    }
+
+    /// The transport underneath (for emulator inspection in tests).
+    pub fn transport(&self) -> &T {
+        self.session.transport()
+    }
+
+    /// Main status byte (0x1A0C).
+    pub fn main_status(&mut self) -> Result<u8, DlpcError> {
+        self.session.send_command(&MainStatus)
+    }
+
+    /// Hardware status byte (0x1A0A).
+    pub fn hardware_status(&mut self) -> Result<u8, DlpcError> {
+        self.session.send_command(&HardwareStatus)
+    }
+
+    /// System status byte (0x1A0B).
+    pub fn system_status(&mut self) -> Result<u8, DlpcError> {
+        self.session.send_command(&SystemStatus)
+    }
+
+    fn check_placement(&self, batch: &PatternBatch) -> Result<(), DlpcError> {
+        let n = batch.size;
+        if !n.is_power_of_two() || n < 2 {
+            return Err(DlpcError::invalid("size", n, "a power of two ≥ 2"));
+        }
+        let pl = batch.placement;
+        let side = u64::from(pl.macro_pixel) * n as u64;
+        let (cols, rows) = (
+            u64::from(self.config.dmd.columns()),
+            u64::from(self.config.dmd.rows()),
+        );
+        if pl.macro_pixel == 0
+            || u64::from(pl.origin_column) + side > cols
+            || u64::from(pl.origin_row) + side > rows
+        {
+            return Err(DlpcError::invalid(
+                "placement",
+                format!("{pl:?} for {n}×{n}"),
+                format!("macro_pixel ≥ 1 and the pattern inside the {cols}×{rows} array"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Stop the sequencer (0x1A24 = 0).
+    fn stop_sequence(&mut self) -> Result<(), DlpcError> {
+        self.session
+            .send_command(&PatternStartStop(SequenceAction::Stop))?;
+        self.running = false;
+        Ok(())
+    }
+
+    fn write_lut(&mut self, count: usize, timing: LutTiming) -> Result<(), DlpcError> {
+        for p in 0..count {
+            let entry = LutEntry {
+                pattern_index: p as u16,
+                exposure_us: timing.exposure_us,
+                clear_after_exposure: true,
+                bit_depth: 1,
+                leds: self.config.leds,
+                wait_for_trigger: timing.trigger == TriggerMode::External,
+                dark_time_us: timing.dark_time_us,
+                disable_trigger_out_2: false,
+                image_index: (p / PATTERNS_PER_IMAGE) as u16,
+                bit_position: (p % PATTERNS_PER_IMAGE) as u8,
+            };
+            entry.validate()?;
+            self.session.send_command(&LutDefinition(entry))?;
+        }
+        self.session.send_command(&LutConfiguration {
+            entries: count as u16,
+            patterns_to_show: count as u32,
+        })
+    }
+
+    fn upload_image(
+        &mut self,
+        controller: Controller,
+        index: u8,
+        data: &[u8],
+    ) -> Result<(), DlpcError> {
+        self.session.send_command(&InitImageLoad {
+            controller,
+            image_index: index,
+            size_bytes: data.len() as u32,
+        })?;
+        let chunks: Vec<&[u8]> = data.chunks(MAX_IMAGE_CHUNK).collect();
+        let last = chunks.len().saturating_sub(1);
+        for (i, chunk) in chunks.into_iter().enumerate() {
+            let req = ImageData { controller, chunk };
+            if i == last {
+                self.session.send_command(&req)?;
+            } else {
+                self.session.send_no_reply(&req)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn load_inner(&mut self, batch: &PatternBatch) -> Result<(), DlpcError> {
+        if self.running {
+            let status = self.main_status()?;
+            if status & MAIN_STATUS_SEQUENCER_RUNNING != 0 {
+                return Err(DlpcError::invalid(
+                    "state",
+                    "running",
+                    "stopped: call stop before load",
+                ));
+            }
+            self.running = false;
+        }
+        self.loaded = None;
+        let count = batch.patterns.len();
+        if count == 0 || count > PATTERN_MEMORY {
+            return Err(DlpcError::invalid(
+                "patterns",
+                count,
+                format!("1..={PATTERN_MEMORY} per batch"),
+            ));
+        }
+        self.check_placement(batch)?;
+        for (i, p) in batch.patterns.iter().enumerate() {
+            p.check(batch.size).map_err(|detail| {
+                DlpcError::invalid("pattern", i, format!("a valid pattern ({detail})"))
+            })?;
+        }
+        // Encode before touching the controller: a refused batch leaves it as it was.
+        let images = pack_images(batch, self.config.dmd);
+        let dual = self.config.dmd.dual_controller();
+        let half = self.config.dmd.columns() as usize / 2;
+        let mut encoded = Vec::with_capacity(images.len());
+        for img in &images {
+            if dual {
+                encoded.push((
+                    erle::encode(&img.columns(0, half)),
+                    Some(erle::encode(&img.columns(half, half))),
+                ));
+            } else {
+                encoded.push((erle::encode(img), None));
+            }
+        }
+        drop(images);
+        self.stop_sequence()?;
+        if !self.on_the_fly {
+            self.session
+                .send_command(&SetDisplayMode(DisplayMode::OnTheFly))?;
+            self.on_the_fly = true;
+        }
+        let timing = LutTiming {
+            exposure_us: MIN_EXPOSURE_US,
+            dark_time_us: 0,
+            trigger: TriggerMode::Internal,
+        };
+        self.write_lut(count, timing)?;
+        for (index, (primary, secondary)) in encoded.iter().enumerate().rev() {
+            self.upload_image(Controller::Primary, index as u8, primary)?;
+            if let Some(s) = secondary {
+                self.upload_image(Controller::Secondary, index as u8, s)?;
+            }
+        }
+        self.loaded = Some((count, timing));
+        Ok(())
+    }
+
+    fn start_inner(&mut self, timing: &SequenceTiming) -> Result<(), DlpcError> {
+        let exposure_us = to_us("exposure_s", timing.exposure_s, MIN_EXPOSURE_US)?;
+        let dark_time_us = to_us("dark_time_s", timing.dark_time_s, 0)?;
+        if self.running {
+            return Err(DlpcError::invalid(
+                "state",
+                "running",
+                "stopped: the sequence is already running",
+            ));
+        }
+        let Some((count, written)) = self.loaded else {
+            return Err(DlpcError::invalid(
+                "state",
+                "nothing loaded",
+                "a successful load before start",
+            ));
+        };
+        let wanted = LutTiming {
+            exposure_us,
+            dark_time_us,
+            trigger: timing.trigger,
+        };
+        if wanted != written {
+            self.stop_sequence()?;
+            self.write_lut(count, wanted)?;
+            self.loaded = Some((count, wanted));
+        }
+        self.session
+            .send_command(&PatternStartStop(SequenceAction::Start))?;
+        self.running = true;
+        Ok(())
+    }
+}
+
+/// Pack a batch into 24-bit images: pattern `p` → bit `p % 24` of image `p / 24`, each pattern
+/// pixel a `macro_pixel`² block of mirrors at the placement, every other mirror off.
+///
+/// # Panics
+/// Panics if a pattern or the placement does not fit (checked by `load` first).
+pub fn pack_images(batch: &PatternBatch, dmd: DmdModel) -> Vec<Image24> {
+    let n = batch.size;
+    let (cols, rows) = (dmd.columns() as usize, dmd.rows() as usize);
+    let pl = batch.placement;
+    let (ox, oy, mp) = (
+        pl.origin_column as usize,
+        pl.origin_row as usize,
+        pl.macro_pixel as usize,
+    );
+    batch
+        .patterns
+        .chunks(PATTERNS_PER_IMAGE)
+        .map(|group| {
+            let masks: Vec<_> = group.iter().map(|p: &Pattern| p.to_mask(n)).collect();
+            let mut img = Image24::zeros(cols, rows);
+            let mut values = vec![0u32; n];
+            for i in 0..n {
+                values.fill(0);
+                for (b, m) in masks.iter().enumerate() {
+                    for (j, v) in values.iter_mut().enumerate() {
+                        *v |= u32::from(m.get(i, j)) << b;
+                    }
+                }
+                let y0 = oy + i * mp;
+                let pixels = img.pixels_mut();
+                {
+                    let row = &mut pixels[y0 * cols..(y0 + 1) * cols];
+                    for (j, &v) in values.iter().enumerate() {
+                        row[ox + j * mp..ox + (j + 1) * mp].fill(v);
+                    }
+                }
+                for dy in 1..mp {
+                    pixels.copy_within(y0 * cols..(y0 + 1) * cols, (y0 + dy) * cols);
+                }
+            }
+            img
+        })
+        .collect()
+}
+
+impl<T: HidTransport> Modulator for Dlpc900<T> {
+    fn describe(&self) -> ModulatorInfo {
+        ModulatorInfo {
+            model: format!(
+                "{} firmware {}",
+                self.config.dmd.name(),
+                self.firmware.application
+            ),
+            columns: self.config.dmd.columns(),
+            rows: self.config.dmd.rows(),
+            max_pattern_rate_hz: 1e6 / f64::from(MIN_EXPOSURE_US),
+            min_exposure_s: f64::from(MIN_EXPOSURE_US) * 1e-6,
+            pattern_memory: PATTERN_MEMORY,
+            trigger_modes: vec![TriggerMode::Internal, TriggerMode::External],
+        }
+    }
+
+    fn load(&mut self, batch: &PatternBatch) -> Result<(), DeviceError> {
+        self.load_inner(batch)
+            .map_err(|e| e.into_device_error(DEVICE, "load"))
+    }
+
+    fn start(&mut self, timing: &SequenceTiming) -> Result<(), DeviceError> {
+        self.start_inner(timing)
+            .map_err(|e| e.into_device_error(DEVICE, "start"))
+    }
+
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        self.stop_sequence()
+            .map_err(|e| e.into_device_error(DEVICE, "stop"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use onepix_core::Polarity;
+
+    #[test]
+    fn packing_puts_pattern_p_in_bit_p_of_its_image() {
+        let n = 4usize;
+        let patterns: Vec<Pattern> = (0..26u32)
+            .map(|k| Pattern::Walsh {
+                index: k % 16,
+                polarity: if k < 16 {
+                    Polarity::Positive
+                } else {
+                    Polarity::Negative
+                },
+            })
+            .collect();
+        let placement = default_placement(n as u32, DmdModel::Dlp6500).unwrap();
+        assert_eq!(
+            placement,
+            Placement {
+                origin_column: 420,
+                origin_row: 0,
+                macro_pixel: 270
+            }
+        );
+        let batch = PatternBatch {
+            size: n,
+            patterns: patterns.clone(),
+            placement,
+        };
+        let images = pack_images(&batch, DmdModel::Dlp6500);
+        assert_eq!(images.len(), 2);
+        for (p, pat) in patterns.iter().enumerate() {
+            let m = pat.to_mask(n);
+            let img = &images[p / 24];
+            for i in 0..n {
+                for j in 0..n {
+                    for (dy, dx) in [(0, 0), (269, 269), (135, 0)] {
+                        let (x, y) = (420 + j * 270 + dx, i * 270 + dy);
+                        assert_eq!(
+                            img.bit((p % 24) as u32, x, y),
+                            m.get(i, j),
+                            "p={p} i={i} j={j}"
+                        );
+                    }
+                }
+            }
+            // Outside the square every mirror is off.
+            assert!(!img.bit((p % 24) as u32, 419, 5));
+            assert!(!img.bit((p % 24) as u32, 1500, 1079));
+        }
+        // Image 1 carries only 2 patterns.
+        assert!(images[1].pixels().iter().all(|&v| v < 4));
+    }
+
+    #[test]
+    fn time_conversion_bounds() {
+        assert_eq!(to_us("exposure_s", 105e-6, MIN_EXPOSURE_US).unwrap(), 105);
+        assert!(to_us("exposure_s", 104e-6, MIN_EXPOSURE_US).is_err());
+        assert!(to_us("exposure_s", f64::NAN, MIN_EXPOSURE_US).is_err());
+        assert!(to_us("dark_time_s", -1e-6, 0).is_err());
+        assert_eq!(to_us("dark_time_s", 16.777215, 0).unwrap(), MAX_TIME_US);
+        assert!(to_us("dark_time_s", 16.8, 0).is_err());
+        let e = to_us("exposure_s", 1e-6, MIN_EXPOSURE_US)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exposure_s") && e.contains("105 µs"), "{e}");
+    }
+}
