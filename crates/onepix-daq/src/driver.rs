@@ -649,6 +649,11 @@ impl<T: ByteTransport> Detector for DaqDetector<T> {
                 "triggers is 0; allowed 1..=18446744073709551615".into(),
             ));
         }
+        // A run whose every trigger has been delivered is over (the device disarms itself after
+        // the last trigger): per the Detector contract the detector is idle again.
+        if self.pending.is_empty() && self.run.as_ref().is_some_and(Run::done) {
+            self.run = None;
+        }
         if self.run.is_some() {
             return Err(self.invalid("arm", "already armed; disarm first".into()));
         }

@@ -95,6 +95,20 @@ pub struct DetectorConfig {
     pub vid: Option<u16>,
     /// USB product id for `daq-usb`.
     pub pid: Option<u16>,
+    /// Faults the emulated DAQ injects (transport = "emulated" only).
+    pub emulation: EmulationFaults,
+}
+
+/// `[detector.emulation]`: faults of the emulated DAQ, for rehearsing what a noisy link does.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EmulationFaults {
+    /// Probability that a byte from the DAQ is corrupted, [0, 1).
+    pub corrupt_byte_rate: f64,
+    /// Probability that a trigger is seen but not sampled, [0, 1).
+    pub drop_trigger_rate: f64,
+    /// Seed of the fault generator.
+    pub seed: u64,
 }
 
 /// `[bench]`: the simulated optics.

@@ -1,7 +1,12 @@
 //! Opening the configured devices for a plan.
 
-use crate::config::{BenchSettings, Config, DetectorKind, ModulatorKind};
+use crate::config::{BenchSettings, Config, DetectorKind, ModulatorKind, Transport};
 use onepix_core::{Detector, Modulator};
+use onepix_daq::{DaqDetector, DaqFaults, SerialTransport, UsbBulkTransport, UsbSelector};
+use onepix_emu::{EmulatedKit, KitOptions};
+use onepix_hw::dlpc900::{Dlpc900, Dlpc900Config};
+use onepix_hw::transport::hid::{HidapiTransport, DLPC900_PID, TI_VID};
+use onepix_hw::DlpcError;
 use onepix_physics::DetectorSpec;
 use onepix_sim::{BenchConfig, OpticalBench, Scene};
 use std::path::Path;
@@ -14,6 +19,8 @@ pub struct Devices {
     pub detector: Box<dyn Detector>,
     /// A one-line description for logs and run records (`simulated bench (fast, det36a)`).
     pub description: String,
+    /// Emulated devices behind the drivers, kept running as long as the pair is in use.
+    pub keep_alive: Option<Box<dyn std::any::Any + Send>>,
 }
 
 /// The configured devices cannot be opened.
@@ -113,17 +120,133 @@ pub fn open_devices(config: &Config, size: usize, base_dir: &Path) -> Result<Dev
             );
             let bench = OpticalBench::new(bench_config).map_err(|e| invalid("bench", e))?;
             let (modulator, detector) = bench.pair();
-            Ok(Devices { modulator: Box::new(modulator), detector: Box::new(detector), description })
+            Ok(Devices { modulator: Box::new(modulator), detector: Box::new(detector), description, keep_alive: None })
         }
         (ModulatorKind::Simulated, _) | (_, DetectorKind::Simulated) => Err(RigError::Unavailable {
             what: format!("{:?} modulator with {:?} detector", config.modulator.kind, config.detector.kind),
             why: "a simulated device shares its optics with its simulated partner; use kind = \"simulated\" for both, or hardware (or emulated hardware) for both".to_string(),
         }),
-        (modulator, detector) => Err(RigError::Unavailable {
-            what: format!("{modulator:?} modulator with {detector:?} detector"),
-            why: "the hardware drivers are not wired into the rig yet; use kind = \"simulated\"".to_string(),
+        (ModulatorKind::Dlpc350, _) => Err(RigError::Unavailable {
+            what: "the DLPC350 as a pattern source".to_string(),
+            why: "the LightCrafter 4500 shows patterns from its flash or video port and cannot receive new images over USB, so onepix cannot upload Walsh–Hadamard patterns to it; use a DLPC900 (LightCrafter 6500/9000)".to_string(),
         }),
+        (ModulatorKind::Dlpc900, _) => match (config.modulator.transport, config.detector.transport) {
+            (Transport::Emulated, Transport::Emulated) => open_emulated_kit(config, size, base_dir),
+            (Transport::Usb, Transport::Usb) => open_hardware(config),
+            _ => Err(RigError::Unavailable {
+                what: "an emulated device next to a real one".to_string(),
+                why: "the emulated DMD and DAQ share simulated optics; set transport = \"emulated\" on both, or on neither".to_string(),
+            }),
+        },
     }
+}
+
+fn open_emulated_kit(config: &Config, size: usize, base_dir: &Path) -> Result<Devices, RigError> {
+    if config.detector.kind != DetectorKind::DaqSerial {
+        return Err(RigError::Unavailable {
+            what: "an emulated USB-bulk DAQ".to_string(),
+            why: "the emulated DAQ speaks over a pseudo-terminal; use detector kind = \"daq-serial\" with transport = \"emulated\"".to_string(),
+        });
+    }
+    let bench = bench_config(&config.bench, size, base_dir)?;
+    let faults = config.detector.emulation;
+    for (field, value) in [
+        (
+            "detector.emulation.corrupt_byte_rate",
+            faults.corrupt_byte_rate,
+        ),
+        (
+            "detector.emulation.drop_trigger_rate",
+            faults.drop_trigger_rate,
+        ),
+    ] {
+        if !(0.0..1.0).contains(&value) {
+            return Err(invalid(
+                field,
+                format!("{value} is out of range: allowed 0 ≤ rate < 1"),
+            ));
+        }
+    }
+    let mut options = KitOptions::default();
+    options.daq.faults = DaqFaults {
+        corrupt_byte_rate: faults.corrupt_byte_rate,
+        drop_trigger_rate: faults.drop_trigger_rate,
+        seed: faults.seed,
+    };
+    let kit = EmulatedKit::open(bench, options).map_err(|e| invalid("modulator", e))?;
+    let EmulatedKit {
+        modulator,
+        detector,
+        dmd,
+        daq,
+    } = kit;
+    Ok(Devices {
+        modulator: Box::new(modulator),
+        detector: Box::new(detector),
+        description: format!(
+            "DLPC900 driver + serial DAQ driver on the emulated kit ({}, {})",
+            config.bench.fidelity, config.bench.scene
+        ),
+        keep_alive: Some(Box::new((dmd, daq))),
+    })
+}
+
+fn open_hardware(config: &Config) -> Result<Devices, RigError> {
+    let m = &config.modulator;
+    let dlp_config = Dlpc900Config::default();
+    let modulator = match &m.path {
+        Some(path) => Dlpc900::open_usb_path(path, dlp_config),
+        None => HidapiTransport::open(m.vid.unwrap_or(TI_VID), m.pid.unwrap_or(DLPC900_PID))
+            .map_err(|source| DlpcError::Transport {
+                command: "open",
+                source,
+            })
+            .and_then(|t| Dlpc900::new(t, dlp_config)),
+    }
+    .map_err(|e| invalid("modulator", format!("cannot open the DLPC900: {e}")))?;
+    let d = &config.detector;
+    let detector: Box<dyn Detector> = match d.kind {
+        DetectorKind::DaqSerial => {
+            let path = d.path.as_deref().ok_or_else(|| {
+                invalid(
+                    "detector.path",
+                    "a serial DAQ needs path = \"/dev/ttyACM0\" (see `onepix devices`)",
+                )
+            })?;
+            let transport = SerialTransport::open(path)
+                .map_err(|e| invalid("detector.path", format!("cannot open {path}: {e}")))?;
+            Box::new(DaqDetector::open(transport).map_err(|e| invalid("detector", e))?)
+        }
+        DetectorKind::DaqUsb => {
+            let (Some(vid), Some(pid)) = (d.vid, d.pid) else {
+                return Err(invalid("detector.vid", "a USB-bulk DAQ needs vid and pid"));
+            };
+            let transport = UsbBulkTransport::open(UsbSelector {
+                vid,
+                pid,
+                interface: None,
+            })
+            .map_err(|e| {
+                invalid(
+                    "detector",
+                    format!("cannot open USB device {vid:04x}:{pid:04x}: {e}"),
+                )
+            })?;
+            Box::new(DaqDetector::open(transport).map_err(|e| invalid("detector", e))?)
+        }
+        DetectorKind::Simulated => {
+            return Err(invalid(
+                "detector.kind",
+                "a real DLPC900 needs a real DAQ (daq-serial or daq-usb)",
+            ))
+        }
+    };
+    Ok(Devices {
+        modulator: Box::new(modulator),
+        detector,
+        description: format!("DLPC900 over USB with {:?} DAQ", d.kind),
+        keep_alive: None,
+    })
 }
 
 #[cfg(test)]
@@ -184,5 +307,50 @@ mod tests {
             open_devices(&config, 16, Path::new(".")),
             Err(RigError::Unavailable { .. })
         ));
+    }
+
+    #[test]
+    fn emulated_kit_opens_the_real_drivers() {
+        let config =
+            Config::from_toml_str(include_str!("../../../deploy/emulated-kit.toml"), "kit")
+                .unwrap();
+        let devices = open_devices(&config, 32, Path::new(".")).unwrap();
+        assert!(
+            devices.modulator.describe().model.contains("DLPC900"),
+            "{:?}",
+            devices.modulator.describe()
+        );
+        assert_eq!(devices.modulator.describe().pattern_memory, 400);
+        assert_eq!(
+            devices.detector.describe().unit,
+            onepix_core::SampleUnit::Volt
+        );
+        assert!(devices.keep_alive.is_some());
+    }
+
+    #[test]
+    fn dlpc350_and_half_emulated_rigs_are_refused_with_reasons() {
+        let mut config =
+            Config::from_toml_str(include_str!("../../../deploy/emulated-kit.toml"), "kit")
+                .unwrap();
+        config.detector.emulation.drop_trigger_rate = 1.5;
+        let err = open_devices(&config, 32, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("drop_trigger_rate"), "{err}");
+        config.detector.emulation.drop_trigger_rate = 0.0;
+        config.detector.transport = Transport::Usb;
+        let err = open_devices(&config, 32, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("emulated"), "{err}");
+        config.modulator.kind = ModulatorKind::Dlpc350;
+        let err = open_devices(&config, 32, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("DLPC350"), "{err}");
     }
 }

@@ -1,0 +1,245 @@
+//! The emulated kit: the real DLPC900 driver and the real serial DAQ driver, each talking to an
+//! emulated device, both lit by one simulated optical bench — the whole hardware-in-the-loop
+//! path minus the photons.
+//!
+//! Wiring, as on the bench: the emulated DLPC900 decodes the uploaded ERLE images and shows the
+//! patterns to the simulated DMD; every shown pattern pulses TRIG_OUT_2 into the emulated DAQ
+//! (a pseudo-terminal the serial driver opens by path), which samples the simulated photodiode
+//! through a transimpedance amplifier once per trigger.
+
+use crate::dlpc900::{EmulatedDlpc900, OpticsView};
+use onepix_core::{
+    Detector, DeviceError, DeviceErrorKind, Modulator, ModulatorInfo, PatternBatch, Sample,
+    SequenceTiming,
+};
+use onepix_daq::{
+    trigger_line, DaqDetector, EmulatedDaq, EmulatedDaqConfig, SerialTransport, TriggerLight,
+    TriggerLine,
+};
+use onepix_hw::dlpc900::{default_placement, Dlpc900, Dlpc900Config, DmdModel};
+use onepix_sim::{BenchConfig, OpticalBench, SimulatedDetector, SimulatedModulator};
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// How the emulated kit is built.
+#[derive(Debug, Clone)]
+pub struct KitOptions {
+    /// The DMD behind the emulated DLPC900.
+    pub dmd: DmdModel,
+    /// The emulated DAQ: ADC, ranges, injected faults. The default here is a 24-bit ±10 V
+    /// converter, so quantisation stays far below the photodiode's noise.
+    pub daq: EmulatedDaqConfig,
+    /// Transimpedance gain between photodiode and ADC, V/A.
+    pub tia_gain_v_per_a: f64,
+}
+
+impl Default for KitOptions {
+    fn default() -> Self {
+        Self {
+            dmd: DmdModel::Dlp6500,
+            daq: EmulatedDaqConfig {
+                adc_bits: 24,
+                ..EmulatedDaqConfig::default()
+            },
+            tia_gain_v_per_a: 1e6,
+        }
+    }
+}
+
+/// The kit could not be assembled.
+#[derive(Debug, thiserror::Error)]
+pub enum KitError {
+    /// The simulated bench rejected its configuration.
+    #[error("simulated bench: {0}")]
+    Bench(#[from] onepix_sim::SimError),
+    /// The pattern does not fit the DMD.
+    #[error("a {size}×{size} pattern does not fit the {dmd:?} mirror array")]
+    Placement {
+        /// Pattern side.
+        size: usize,
+        /// The DMD.
+        dmd: DmdModel,
+    },
+    /// The DLPC900 driver failed to open the emulated controller.
+    #[error("DLPC900 driver: {0}")]
+    Modulator(String),
+    /// The emulated DAQ could not be started.
+    #[error("emulated DAQ: {0}")]
+    Daq(String),
+    /// The serial driver could not open the emulated DAQ.
+    #[error("DAQ driver: {0}")]
+    Detector(#[from] DeviceError),
+}
+
+/// The real drivers on emulated devices, and handles to the devices for fault injection.
+pub struct EmulatedKit {
+    /// The DLPC900 driver (a real `Modulator`) over the emulated controller.
+    pub modulator: Dlpc900<EmulatedDlpc900>,
+    /// The serial DAQ driver (a real `Detector`) over the emulated DAQ's pseudo-terminal.
+    pub detector: DaqDetector<SerialTransport>,
+    /// The emulated controller (inject faults, inspect what it showed).
+    pub dmd: EmulatedDlpc900,
+    /// The emulated DAQ (stall, disconnect, counters).
+    pub daq: EmulatedDaq,
+}
+
+/// Where the DMD's trigger output and the photodiode meet: which simulated sample a DAQ trigger
+/// reads.
+#[derive(Debug, Default)]
+struct Wiring {
+    /// Patterns shown by the simulated DMD since the kit was built.
+    shown: u64,
+    /// Index (in `shown` terms) of the first pattern of the current run: DAQ trigger `seq` after
+    /// an arm is pattern `run_start + seq`, because the engine arms the DAQ before each start.
+    run_start: u64,
+}
+
+/// The simulated DMD as the emulated controller's optics, pulsing the trigger line once per
+/// pattern it shows.
+struct TriggeringDmd {
+    inner: SimulatedModulator,
+    line: TriggerLine,
+    wiring: Arc<Mutex<Wiring>>,
+    loaded: u64,
+}
+
+impl Modulator for TriggeringDmd {
+    fn describe(&self) -> ModulatorInfo {
+        self.inner.describe()
+    }
+
+    fn load(&mut self, batch: &PatternBatch) -> Result<(), DeviceError> {
+        self.inner.load(batch)?;
+        self.loaded = batch.patterns.len() as u64;
+        Ok(())
+    }
+
+    fn start(&mut self, timing: &SequenceTiming) -> Result<(), DeviceError> {
+        self.inner.start(timing)?;
+        {
+            let mut wiring = self.wiring.lock().unwrap_or_else(|p| p.into_inner());
+            wiring.run_start = wiring.shown;
+            wiring.shown += self.loaded;
+        }
+        if !self.line.pulses(self.loaded) {
+            return Err(DeviceError::new(
+                DeviceErrorKind::Disconnected,
+                "emulated kit",
+                "start",
+                "the DAQ's trigger input is gone",
+            ));
+        }
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        self.inner.stop()
+    }
+}
+
+/// The simulated photodiode behind a transimpedance amplifier, read once per DAQ trigger.
+struct PhotodiodeLight {
+    detector: SimulatedDetector,
+    wiring: Arc<Mutex<Wiring>>,
+    gain_v_per_a: f64,
+    /// Samples read from the simulated detector and not yet used, from `next` on.
+    pending: VecDeque<Sample>,
+    next: u64,
+    scratch: Vec<Sample>,
+}
+
+impl PhotodiodeLight {
+    fn sample_a(&mut self, pattern: u64) -> f64 {
+        // A dropped trigger skips its pattern's sample: discard it, never shift later ones.
+        while self.next < pattern {
+            if self.pending.pop_front().is_none() && !self.refill() {
+                return f64::NAN;
+            }
+            self.next += 1;
+        }
+        if self.pending.is_empty() && !self.refill() {
+            return f64::NAN;
+        }
+        self.next += 1;
+        self.pending.pop_front().map_or(f64::NAN, |s| s.value)
+    }
+
+    fn refill(&mut self) -> bool {
+        self.scratch.clear();
+        match self
+            .detector
+            .read(&mut self.scratch, 4096, Duration::from_secs(5))
+        {
+            Ok(n) if n > 0 => {
+                self.pending.extend(self.scratch.drain(..));
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+impl TriggerLight for PhotodiodeLight {
+    fn sample_volts(&mut self, trigger: u64) -> f64 {
+        let start = self
+            .wiring
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .run_start;
+        self.sample_a(start + trigger) * self.gain_v_per_a
+    }
+}
+
+impl EmulatedKit {
+    /// Build the kit on `bench` (its scene size is the pattern size).
+    pub fn open(bench: BenchConfig, options: KitOptions) -> Result<EmulatedKit, KitError> {
+        let size = bench.scene.size();
+        let bench = OpticalBench::new(bench)?;
+        let (sim_dmd, mut sim_detector) = bench.pair();
+        // The photodiode sees every pattern the DMD ever shows: arm it once, for good.
+        sim_detector.arm(u64::MAX)?;
+        let (line, triggers) = trigger_line();
+        let wiring = Arc::new(Mutex::new(Wiring::default()));
+        let light = PhotodiodeLight {
+            detector: sim_detector,
+            wiring: Arc::clone(&wiring),
+            gain_v_per_a: options.tia_gain_v_per_a,
+            pending: VecDeque::new(),
+            next: 0,
+            scratch: Vec::new(),
+        };
+        let daq = EmulatedDaq::spawn(options.daq.clone(), Box::new(light), triggers)
+            .map_err(|e| KitError::Daq(e.to_string()))?;
+        let placement = u32::try_from(size)
+            .ok()
+            .and_then(|n| default_placement(n, options.dmd))
+            .ok_or(KitError::Placement {
+                size,
+                dmd: options.dmd,
+            })?;
+        let optics = TriggeringDmd {
+            inner: sim_dmd,
+            line,
+            wiring,
+            loaded: 0,
+        };
+        let dmd = EmulatedDlpc900::dlpc900(options.dmd)
+            .with_optics(OpticsView { size, placement }, Box::new(optics));
+        let config = Dlpc900Config {
+            dmd: options.dmd,
+            ..Dlpc900Config::default()
+        };
+        let modulator =
+            Dlpc900::new(dmd.clone(), config).map_err(|e| KitError::Modulator(e.to_string()))?;
+        let transport =
+            SerialTransport::open(daq.path()).map_err(|e| KitError::Daq(e.to_string()))?;
+        let detector = DaqDetector::open(transport)?;
+        Ok(EmulatedKit {
+            modulator,
+            detector,
+            dmd,
+            daq,
+        })
+    }
+}
