@@ -2,7 +2,7 @@
 //! run's image is the direct reconstruction of its stored measurements, and a batched run
 //! (small pattern memory) measures the same values as a single-batch one.
 
-use onepix_acquire::{files, Engine, EngineOptions, Plan, RunState, RunStore};
+use onepix_acquire::{files, Engine, EngineOptions, RunState, RunStore};
 use onepix_core::reconstruct::{reconstruct, Capture};
 use onepix_core::Ordering;
 use onepix_rig::{open_devices, Config};
