@@ -1,0 +1,399 @@
+//! The JSON shapes the API answers with (and their OpenAPI schemas).
+//!
+//! Types of other crates (`Plan`, `RunRecord`, `BenchSettings`) carry no schema derive, so the
+//! documented shapes live here; the run view copies what it needs out of the record.
+
+use crate::state::RunEntry;
+use onepix_acquire::{EndReason, Progress, RunId, RunState};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// Now in UTC as RFC 3339 with milliseconds (`YYYY-MM-DDTHH:MM:SS.mmmZ`, as in `run.json`).
+pub fn utc_now_rfc3339() -> String {
+    let d = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    rfc3339(d.as_secs(), d.subsec_millis())
+}
+
+fn rfc3339(secs: u64, millis: u32) -> String {
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    let (h, m, s) = (rem / 3600, rem / 60 % 60, rem % 60);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02}T{h:02}:{m:02}:{s:02}.{millis:03}Z")
+}
+
+/// The prefix of every versioned route.
+pub const PREFIX: &str = "/api/v1";
+
+/// An acquisition plan (the engine's field names; every field but `size` has a default).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[allow(dead_code)]
+pub struct PlanDoc {
+    /// Pattern side N: a power of two in 2..=2048.
+    pub size: u32,
+    /// natural, sequency (default), cake-cutting or russian-dolls.
+    pub ordering: Option<String>,
+    /// Sampling ratio in (0, 1] (default 1).
+    pub ratio: Option<f64>,
+    /// Differential ± capture (default true).
+    pub differential: Option<bool>,
+    /// Exposure per binary pattern, s (default 105e-6).
+    pub exposure_s: Option<f64>,
+    /// Dark time after each pattern, s (default 0).
+    pub dark_time_s: Option<f64>,
+    /// Samples averaged per pattern, 1..=10000 (default 1).
+    pub averages: Option<u32>,
+    /// Frames of a time series, 1..=1000000 (default 1).
+    pub repeats: Option<u32>,
+    /// internal (default) or external.
+    pub trigger: Option<String>,
+    /// "fwht" (default, the only one).
+    pub reconstruction: Option<String>,
+}
+
+/// Live or final progress of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ProgressView {
+    /// Frame being acquired (0-based).
+    pub frame: u32,
+    /// Frames in the plan.
+    pub frames_total: u32,
+    /// Binary patterns measured.
+    pub patterns_done: u64,
+    /// Binary patterns in the plan.
+    pub patterns_total: u64,
+    /// patterns_done / patterns_total.
+    pub fraction: f64,
+    /// Measured binary patterns per second (pauses excluded).
+    pub rate_hz: f64,
+    /// Seconds of acquisition, pauses excluded.
+    pub elapsed_s: f64,
+    /// Estimated seconds left.
+    pub remaining_s: f64,
+    /// Samples missing so far.
+    pub dropped: u64,
+    /// Samples delivered twice so far.
+    pub doubled: u64,
+    /// Samples delivered out of order so far.
+    pub out_of_order: u64,
+    /// Batch attempts retried so far.
+    pub retried: u64,
+}
+
+fn finite(x: f64) -> f64 {
+    if x.is_finite() {
+        x
+    } else {
+        0.0
+    }
+}
+
+fn fraction(done: u64, total: u64) -> f64 {
+    if total == 0 {
+        0.0
+    } else {
+        done as f64 / total as f64
+    }
+}
+
+/// The progress view of an engine event.
+pub fn progress_from_engine(p: &Progress) -> ProgressView {
+    ProgressView {
+        frame: p.frame,
+        frames_total: p.frames_total,
+        patterns_done: p.patterns_done,
+        patterns_total: p.patterns_total,
+        fraction: fraction(p.patterns_done, p.patterns_total),
+        rate_hz: finite(p.rate_hz),
+        elapsed_s: finite(p.elapsed_s),
+        remaining_s: finite(p.remaining_s),
+        dropped: p.dropped,
+        doubled: p.doubled,
+        out_of_order: p.out_of_order,
+        retried: p.retried,
+    }
+}
+
+/// Links to a run's sub-resources.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunLinks {
+    /// The run.
+    #[serde(rename = "self")]
+    pub this: String,
+    /// Its SSE stream.
+    pub events: String,
+    /// Its image (`?format=npy|tiff|png`).
+    pub image: String,
+    /// Its measurements (`?format=npy|csv`).
+    pub measurements: String,
+}
+
+/// A run, as `GET /acquisitions/{id}` answers it.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunView {
+    /// Run id (`YYYYMMDDtHHMMSSz-CCCC`).
+    pub id: String,
+    /// queued, running, paused, completed, failed, cancelled or interrupted.
+    pub state: String,
+    /// Why it ended (`{"kind": "finished" | "stopped" | "aborted" | "error" | "interrupted", …}`).
+    #[schema(value_type = Option<Object>)]
+    pub end_reason: Option<serde_json::Value>,
+    /// Position in the queue (0 = next), for queued runs.
+    pub queue_position: Option<usize>,
+    /// The plan as run (defaults filled in).
+    #[schema(value_type = PlanDoc)]
+    pub plan: serde_json::Value,
+    /// Progress (live while running, from the stored counts afterwards).
+    pub progress: ProgressView,
+    /// Results: complete, snr_db, elapsed_s, patterns_per_s, files.
+    #[schema(value_type = Object)]
+    pub results: serde_json::Value,
+    /// Sample and batch counters.
+    #[schema(value_type = Object)]
+    pub counts: serde_json::Value,
+    /// The modulator the run was validated for.
+    #[schema(value_type = Object)]
+    pub modulator: serde_json::Value,
+    /// The detector the run was validated for.
+    #[schema(value_type = Object)]
+    pub detector: serde_json::Value,
+    /// Predicted acquisition time, s.
+    pub predicted_duration_s: f64,
+    /// UTC creation time (RFC 3339).
+    pub created_at: String,
+    /// UTC start time.
+    pub started_at: Option<String>,
+    /// UTC end time.
+    pub ended_at: Option<String>,
+    /// Sub-resources.
+    pub links: RunLinks,
+}
+
+/// A run list.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunList {
+    /// Runs, oldest first.
+    pub runs: Vec<RunView>,
+}
+
+impl RunView {
+    /// The view of a table entry (`queue_position` from the queue).
+    pub fn of(entry: &RunEntry, queue_position: Option<usize>) -> Self {
+        let r = &entry.record;
+        let to_value = |v: serde_json::Result<serde_json::Value>| v.unwrap_or_default();
+        let progress = entry.progress.clone().unwrap_or_else(|| ProgressView {
+            frame: u32::try_from(r.counts.frames_done).unwrap_or(u32::MAX),
+            frames_total: r.plan.repeats,
+            patterns_done: r.counts.patterns_done,
+            patterns_total: r.counts.patterns_total,
+            fraction: fraction(r.counts.patterns_done, r.counts.patterns_total),
+            rate_hz: finite(r.results.patterns_per_s),
+            elapsed_s: finite(r.results.elapsed_s),
+            remaining_s: 0.0,
+            dropped: r.counts.samples_dropped,
+            doubled: r.counts.samples_doubled,
+            out_of_order: r.counts.samples_out_of_order,
+            retried: r.counts.batches_retried,
+        });
+        let base = format!("{PREFIX}/acquisitions/{}", r.id);
+        Self {
+            id: r.id.to_string(),
+            state: r.state.name().to_string(),
+            end_reason: r
+                .end_reason
+                .as_ref()
+                .map(|e| to_value(serde_json::to_value(e))),
+            queue_position,
+            plan: to_value(serde_json::to_value(&r.plan)),
+            progress,
+            results: to_value(serde_json::to_value(&r.results)),
+            counts: to_value(serde_json::to_value(&r.counts)),
+            modulator: to_value(serde_json::to_value(&r.modulator)),
+            detector: to_value(serde_json::to_value(&r.detector)),
+            predicted_duration_s: finite(r.predicted_duration_s),
+            created_at: r.created_at.clone(),
+            started_at: r.started_at.clone(),
+            ended_at: r.ended_at.clone(),
+            links: RunLinks {
+                events: format!("{base}/events"),
+                image: format!("{base}/image"),
+                measurements: format!("{base}/measurements"),
+                this: base,
+            },
+        }
+    }
+}
+
+/// SSE `state` event of a run.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct StateEventView {
+    /// Run id.
+    pub id: String,
+    /// The new state.
+    pub state: String,
+    /// Why it ended, for final states.
+    #[schema(value_type = Option<Object>)]
+    pub reason: Option<serde_json::Value>,
+    /// Whether the state is final (the stream ends after it).
+    #[serde(rename = "final")]
+    pub is_final: bool,
+}
+
+impl StateEventView {
+    /// The event for `state`.
+    pub fn new(id: &RunId, state: RunState, reason: Option<&EndReason>) -> Self {
+        Self {
+            id: id.to_string(),
+            state: state.name().to_string(),
+            reason: reason.and_then(|r| serde_json::to_value(r).ok()),
+            is_final: state.is_final(),
+        }
+    }
+}
+
+/// SSE event of the daemon stream.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DaemonEventView {
+    /// `idle` or `acquiring`.
+    pub daemon: Option<String>,
+    /// The run concerned, if any.
+    pub run: Option<String>,
+    /// That run's state.
+    pub state: Option<String>,
+    /// `created`, `state`, `idle`, `acquiring` or `snapshot`.
+    pub what: String,
+}
+
+impl DaemonEventView {
+    /// A run was created or changed state.
+    pub fn run(id: &RunId, state: RunState, what: &str) -> Self {
+        Self {
+            daemon: None,
+            run: Some(id.to_string()),
+            state: Some(state.name().to_string()),
+            what: what.to_string(),
+        }
+    }
+
+    /// The hardware was taken by run `id`.
+    pub fn acquiring(id: &RunId) -> Self {
+        Self {
+            daemon: Some("acquiring".into()),
+            run: Some(id.to_string()),
+            state: None,
+            what: "acquiring".into(),
+        }
+    }
+
+    /// The hardware is free.
+    pub fn idle() -> Self {
+        Self {
+            daemon: Some("idle".into()),
+            run: None,
+            state: None,
+            what: "idle".into(),
+        }
+    }
+
+    /// The SSE event name.
+    pub fn event_name(&self) -> &'static str {
+        if self.run.is_some() && self.daemon.is_none() {
+            "run"
+        } else {
+            "daemon"
+        }
+    }
+}
+
+/// `GET /health`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    /// Always `ok` when the daemon answers.
+    pub status: String,
+    /// onepix version.
+    pub version: String,
+    /// `idle` or `acquiring`.
+    pub daemon: String,
+}
+
+/// One device in `GET /devices`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DeviceView {
+    /// Configured kind (`simulated`, `dlpc900`, `daq-serial`, …).
+    pub kind: String,
+    /// `idle`, `acquiring` or `unavailable`.
+    pub state: String,
+    /// What the device reports about itself (the simulated DMD sizes itself to the plan: shown
+    /// for a 64×64 plan).
+    #[schema(value_type = Option<Object>)]
+    pub info: Option<serde_json::Value>,
+}
+
+/// `GET /devices`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DevicesView {
+    /// `simulated` or `hardware`.
+    pub backend: String,
+    /// One-line description of the pair.
+    pub description: Option<String>,
+    /// Why the devices cannot be used, if they cannot.
+    pub error: Option<String>,
+    /// The run owning the hardware.
+    pub active_run: Option<String>,
+    /// Runs waiting, first to start first.
+    pub queued_runs: Vec<String>,
+    /// The pattern sequencer.
+    pub modulator: DeviceView,
+    /// The sampler.
+    pub detector: DeviceView,
+}
+
+/// The simulated bench (`[bench]` of the config); PUT replaces it (absent fields take defaults).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[allow(dead_code)]
+pub struct BenchDoc {
+    /// `phantom:NAME` or a grayscale PNG path (relative to the config file).
+    pub scene: Option<String>,
+    /// `det36a`, `det10c`, or a detector TOML path.
+    pub photodiode: Option<String>,
+    /// Source power at the DMD, W.
+    pub source_power_w: Option<f64>,
+    /// Wavelength, m.
+    pub wavelength_m: Option<f64>,
+    /// Photodiode temperature, K.
+    pub temperature_k: Option<f64>,
+    /// paper, fast, photon, auto or noiseless.
+    pub fidelity: Option<String>,
+    /// Noise seed.
+    pub seed: Option<u64>,
+    /// Pace patterns at exposure + dark time.
+    pub real_time: Option<bool>,
+    /// Patterns one simulated upload holds.
+    pub pattern_memory: Option<u64>,
+    /// Non-ideal effects (adc, tia, background_power_w, dmd_contrast, fill_factor,
+    /// illumination, source_drift, saturation).
+    #[schema(value_type = Option<Object>)]
+    pub extras: Option<serde_json::Value>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timestamps_are_rfc3339_utc() {
+        assert_eq!(rfc3339(0, 0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(rfc3339(951_782_400, 5), "2000-02-29T00:00:00.005Z");
+        assert_eq!(rfc3339(1_798_761_599, 999), "2026-12-31T23:59:59.999Z");
+    }
+}
