@@ -69,12 +69,52 @@ fn ratio_db(num: f64, den: f64) -> f64 {
     }
 }
 
+/// Largest magnitude for which [`snr_impl`]'s unscaled sums can neither overflow nor lose
+/// precision to underflow (2^±400: squares stay far inside the normal range for any length).
+const UNSCALED_MAX: f64 = 2.582_249_878_086_908_6e120;
+
+/// `(max |value|, Σ ref², Σ (ref − img)²)` unscaled, in one pass with four partial sums per
+/// quantity (independent dependency chains: the single-accumulator loop was latency-bound).
+fn unscaled_energies<T: Pixel>(reference: &[T], image: &[T]) -> (f64, f64, f64) {
+    let (mut m, mut s, mut e) = ([0.0f64; 4], [0.0f64; 4], [0.0f64; 4]);
+    let (rc, xc) = (reference.chunks_exact(4), image.chunks_exact(4));
+    let (rr, xr) = (rc.remainder(), xc.remainder());
+    for (r4, x4) in rc.zip(xc) {
+        for j in 0..4 {
+            let (r, x) = (r4[j].to_f64(), x4[j].to_f64());
+            m[j] = m[j].max(r.abs()).max(x.abs());
+            s[j] += r * r;
+            e[j] += (r - x) * (r - x);
+        }
+    }
+    for (r, x) in rr.iter().zip(xr) {
+        let (r, x) = (r.to_f64(), x.to_f64());
+        m[0] = m[0].max(r.abs()).max(x.abs());
+        s[0] += r * r;
+        e[0] += (r - x) * (r - x);
+    }
+    (
+        m[0].max(m[1]).max(m[2].max(m[3])),
+        (s[0] + s[1]) + (s[2] + s[3]),
+        (e[0] + e[1]) + (e[2] + e[3]),
+    )
+}
+
 fn snr_impl<T: Pixel>(reference: &[T], image: &[T]) -> f64 {
     assert_eq!(
         reference.len(),
         image.len(),
         "snr_db: reference and image lengths differ"
     );
+    // Common magnitudes in one pass without a division per value: in this range scaling by the
+    // largest magnitude would change only rounding.
+    let (max, signal, error) = unscaled_energies(reference, image);
+    if max == 0.0 && signal == 0.0 && error == 0.0 {
+        return f64::INFINITY;
+    }
+    if (1.0 / UNSCALED_MAX..=UNSCALED_MAX).contains(&max) {
+        return ratio_db(signal, error);
+    }
     let scale = common_scale(reference, image);
     if scale == 0.0 {
         return f64::INFINITY;
@@ -326,6 +366,31 @@ mod tests {
         let tiny = snr_db(&[1e-320, 2e-320], &[1e-320, 3e-320]);
         assert!(tiny.is_finite(), "{tiny}");
         assert!(snr_db(&[f64::NAN], &[1.0]).is_nan());
+    }
+
+    #[test]
+    fn snr_one_pass_agrees_with_the_scaled_definition_at_every_magnitude() {
+        let reference = random_image(37, 4);
+        let image = with_noise(&reference, 0.1, 5);
+        let direct = {
+            let s: f64 = reference.iter().map(|r| r * r).sum();
+            let e: f64 = reference
+                .iter()
+                .zip(&image)
+                .map(|(r, x)| (r - x) * (r - x))
+                .sum();
+            10.0 * (s / e).log10()
+        };
+        // 1 and 1e±50 take the one-pass path, 1e±200 the scaled fallback.
+        for scale in [1.0, 1e50, 1e-50, 1e200, 1e-200] {
+            let r: Vec<f64> = reference.iter().map(|v| v * scale).collect();
+            let x: Vec<f64> = image.iter().map(|v| v * scale).collect();
+            let got = snr_db(&r, &x);
+            assert!(
+                (got - direct).abs() < 1e-9,
+                "scale {scale}: {got} vs {direct}"
+            );
+        }
     }
 
     #[test]

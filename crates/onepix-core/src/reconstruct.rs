@@ -235,11 +235,13 @@ pub fn normalised_signal(
     capture: Capture,
 ) -> Result<Vec<f64>, ReconstructError> {
     let i0 = all_on_signal(order, rows)?;
-    rows.iter()
-        .zip(order)
-        .enumerate()
-        .map(|(r, (&row, &k))| signal(r, k, row, i0, capture).map(|(_, y)| y))
-        .collect()
+    // A plain loop into an exact-size vector: collecting an iterator of `Result`s has no size
+    // hint and regrew (and re-copied) the vector ~20 times at 1024².
+    let mut y = Vec::with_capacity(rows.len());
+    for (r, (&row, &k)) in rows.iter().zip(order).enumerate() {
+        y.push(signal(r, k, row, i0, capture)?.1);
+    }
+    Ok(y)
 }
 
 /// Zero-filled reconstruction (Eq. 21) of an `n`×`n` image, row-major, from `rows[r] = [I⁺, I⁻]`
@@ -272,13 +274,13 @@ pub fn reconstruct_into(
     threads: usize,
     out: &mut [f64],
 ) -> Result<(), ReconstructError> {
-    let i0 = zero_filled(n, order, rows, capture, out, |d, _| d)?;
+    let i0 = zero_filled(n, order, rows, capture, threads, out, |d, _| d)?;
     fwht_parallel(out, threads.max(1))?;
     let inv_count = 1.0 / (n * n) as f64;
-    for x in out.iter_mut() {
-        // Divide, not multiply by 1/I₀: one rounding, so integer data reconstructs exactly.
-        *x = *x / i0 * inv_count;
-    }
+    // Divide, not multiply by 1/I₀: one rounding, so integer data reconstructs exactly.
+    split_for_threads(out, threads, |part| {
+        part.iter_mut().for_each(|x| *x = *x / i0 * inv_count)
+    });
     Ok(())
 }
 
@@ -303,12 +305,12 @@ pub fn reconstruct_f32_into(
     threads: usize,
     out: &mut [f32],
 ) -> Result<(), ReconstructError> {
-    zero_filled(n, order, rows, capture, out, |_, y| y as f32)?;
+    zero_filled(n, order, rows, capture, threads, out, |_, y| y as f32)?;
     fwht_parallel(out, threads.max(1))?;
     let inv_count = 1.0 / (n * n) as f32;
-    for x in out.iter_mut() {
-        *x *= inv_count;
-    }
+    split_for_threads(out, threads, |part| {
+        part.iter_mut().for_each(|x| *x *= inv_count)
+    });
     Ok(())
 }
 
@@ -321,8 +323,32 @@ fn checked_count(n: usize) -> Result<usize, ReconstructError> {
     }
 }
 
+/// Smallest image (pixels) whose per-pixel passes are worth splitting across threads.
+const PARALLEL_MIN_PIXELS: usize = 1 << 16;
+
+/// Run `f` on `threads` contiguous pieces of `data` at once (in place when 1 thread or small).
+fn split_for_threads<T: Send>(data: &mut [T], threads: usize, f: impl Fn(&mut [T]) + Sync) {
+    let threads = threads.max(1);
+    if threads == 1 || data.len() < PARALLEL_MIN_PIXELS {
+        f(data);
+        return;
+    }
+    let chunk = data.len().div_ceil(threads);
+    std::thread::scope(|s| {
+        let mut parts = data.chunks_mut(chunk);
+        let first = parts.next();
+        for part in parts {
+            let f = &f;
+            s.spawn(move || f(part));
+        }
+        if let Some(part) = first {
+            f(part);
+        }
+    });
+}
+
 /// Scalar the zero-filled coefficient vector is built in.
-trait Coefficient: Copy {
+trait Coefficient: Copy + Send + Sync {
     const NAN: Self;
     const ZERO: Self;
     fn is_nan(self) -> bool;
@@ -360,13 +386,15 @@ impl Coefficient for f32 {
 
 /// Validate everything and scatter `value(d, y)` of each measured row to its natural position in
 /// `out`, zero elsewhere; returns `I₀`.
+#[allow(clippy::too_many_arguments)]
 fn zero_filled<T: Coefficient>(
     n: usize,
     order: &[u32],
     rows: &[[f64; 2]],
     capture: Capture,
+    threads: usize,
     out: &mut [T],
-    value: impl Fn(f64, f64) -> T,
+    value: impl Fn(f64, f64) -> T + Sync,
 ) -> Result<f64, ReconstructError> {
     let count = checked_count(n)?;
     if out.len() != count {
@@ -394,6 +422,49 @@ fn zero_filled<T: Coefficient>(
             pattern: order[position],
             count,
         });
+    }
+    // Natural order (the measured prefix is 0..m) needs neither marks nor a repeat check: the
+    // values go straight to their slots and only the unmeasured tail is zeroed. This was the
+    // 2048² natural-order case, where the marking passes cost 3× the transform.
+    if order[..m].iter().enumerate().all(|(i, &k)| k as usize == i) {
+        // Positions split across threads; the lowest-position error wins, as serially.
+        let copy = |first: usize, out: &mut [T]| -> Result<(), ReconstructError> {
+            let rows = &rows[first..first + out.len()];
+            for (i, (&row, slot)) in rows.iter().zip(out.iter_mut()).enumerate() {
+                let position = first + i;
+                let pattern = position as u32;
+                let (d, y) = signal(position, pattern, row, i0, capture)?;
+                let v = value(d, y);
+                if !v.is_finite() {
+                    return Err(ReconstructError::NonFiniteSignal {
+                        row: position,
+                        pattern,
+                        value: v.to_f64(),
+                    });
+                }
+                *slot = v;
+            }
+            Ok(())
+        };
+        let (measured, tail) = out.split_at_mut(m);
+        if threads > 1 && m >= PARALLEL_MIN_PIXELS {
+            let h = m / 2;
+            let (a, b) = measured.split_at_mut(h);
+            let (ra, rb) = std::thread::scope(|s| {
+                let rb = s.spawn(|| {
+                    tail.fill(T::ZERO);
+                    copy(h, b)
+                });
+                (copy(0, a), rb.join())
+            });
+            ra?;
+            // A panicking helper is a bug: re-raise it here, as the serial loop would.
+            rb.unwrap_or_else(|p| std::panic::resume_unwind(p))?;
+        } else {
+            copy(0, measured)?;
+            tail.fill(T::ZERO);
+        }
+        return Ok(i0);
     }
     // NaN marks "not yet written" (measured values are checked finite). The scatter only stores:
     // reading each random slot to test it for a repeat would stall on a cache miss per row (that
@@ -719,6 +790,49 @@ mod tests {
                 assert!(err <= 1e-12, "n={n} j={j}: {err:e}");
             }
         }
+    }
+
+    #[test]
+    fn natural_order_threads_give_the_same_bits_and_the_first_error() {
+        // 512² with 2^17 measured rows: large enough for the split natural-order path.
+        let n = 512;
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+        let scene: Vec<f64> = (0..n * n).map(|_| rng.random::<f64>()).collect();
+        let order = Ordering::Natural.indices(n).unwrap();
+        let mut rows = transformed_sums(&scene);
+        for m in [n * n, n * n / 2] {
+            for capture in [Capture::Differential, Capture::SingleEnded] {
+                let one = reconstruct(n, &order, &rows[..m], capture).unwrap();
+                let mut two = vec![7.0; n * n];
+                reconstruct_into(n, &order, &rows[..m], capture, 2, &mut two).unwrap();
+                assert_eq!(one, two, "m={m} {capture:?}");
+                let one32 = reconstruct_f32(n, &order, &rows[..m], capture).unwrap();
+                let mut two32 = vec![7.0f32; n * n];
+                reconstruct_f32_into(n, &order, &rows[..m], capture, 2, &mut two32).unwrap();
+                assert_eq!(one32, two32, "m={m} {capture:?}");
+            }
+        }
+        // Bad values in both halves: the lower position is reported, as serially.
+        let (early, late) = (1000, n * n - 5);
+        rows[late][1] = f64::NAN;
+        rows[early][0] = f64::INFINITY;
+        let mut out = vec![0.0; n * n];
+        let err = reconstruct_into(n, &order, &rows, Capture::Differential, 2, &mut out);
+        assert_eq!(
+            err,
+            Err(ReconstructError::NonFiniteMeasurement {
+                row: early,
+                pattern: early as u32,
+                half: Half::Plus,
+                value: f64::INFINITY
+            })
+        );
+        rows[early][0] = 1.0;
+        let err = reconstruct_into(n, &order, &rows, Capture::Differential, 2, &mut out);
+        assert!(
+            matches!(err, Err(ReconstructError::NonFiniteMeasurement { row, half: Half::Minus, .. }) if row == late),
+            "{err:?}"
+        );
     }
 
     #[test]

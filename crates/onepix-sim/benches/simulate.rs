@@ -25,6 +25,25 @@ fn fwht_reference(c: &mut Criterion) {
     });
 }
 
+/// Issue 3's target side by side: the 1024² full differential `fast` acquisition (simulate +
+/// reconstruct + reference + SNRs) and one f32 FWHT of 2^20 on 2 threads, in one group of one
+/// run so their ratio is meaningful on a shared machine (goal: < 30×).
+fn issue3_target(c: &mut Criterion) {
+    let mut group = c.benchmark_group("issue3");
+    group.sample_size(20);
+    group.measurement_time(Duration::from_secs(8));
+    let mut data: Vec<f32> = (0..1 << 20).map(|i| (i % 7) as f32).collect();
+    group.bench_function("fwht_f32_2^20", |b| {
+        b.iter(|| onepix_fwht::fwht_parallel(black_box(&mut data), 2).expect("power of two"))
+    });
+    let cfg = config(1024, Fidelity::Fast);
+    let plan = SimulationPlan::full(1024);
+    group.bench_function("fast_1024_full_differential", |b| {
+        b.iter(|| simulate(&cfg, &plan).expect("simulation"))
+    });
+    group.finish();
+}
+
 fn levels(c: &mut Criterion) {
     let mut group = c.benchmark_group("simulate_full_differential");
     group.sample_size(10);
@@ -57,5 +76,11 @@ fn paper_vs_fast(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fwht_reference, levels, paper_vs_fast);
+criterion_group!(
+    benches,
+    issue3_target,
+    fwht_reference,
+    levels,
+    paper_vs_fast
+);
 criterion_main!(benches);

@@ -9,7 +9,7 @@
 //! `start + i·(exposure + dark) + exposure`, and reads wait for it.
 
 use crate::extras::Extras;
-use crate::model::{Loaded, Model};
+use crate::model::{Loaded, Model, PlanCodes};
 use crate::scene::Scene;
 use crate::{Fidelity, SimError, SimulatedDetector, SimulatedModulator};
 use onepix_physics::DetectorSpec;
@@ -239,10 +239,10 @@ impl OpticalBench {
         Self::build(config, None)
     }
 
-    /// As [`OpticalBench::new`], resolving `Auto` over the given measurement codes.
+    /// As [`OpticalBench::new`], resolving `Auto` over the given plan's measurements.
     pub(crate) fn build(
         config: BenchConfig,
-        measurements: Option<&[u32]>,
+        measurements: Option<PlanCodes<'_>>,
     ) -> Result<Self, SimError> {
         config.validate()?;
         let model = Arc::new(Model::new(&config, measurements)?);
@@ -287,6 +287,16 @@ impl OpticalBench {
 
     pub(crate) fn model(&self) -> &Model {
         &self.shared.model
+    }
+
+    /// The bench's model by value, when no pair or clone of this bench is left (so
+    /// [`crate::simulate`] can reuse its 2·N² coefficient buffers as the output images);
+    /// otherwise the bench back.
+    pub(crate) fn into_model(self) -> Result<Model, OpticalBench> {
+        let shared = Arc::try_unwrap(self.shared).map_err(|shared| OpticalBench { shared })?;
+        Arc::try_unwrap(shared.model).map_err(|model| OpticalBench {
+            shared: Arc::new(Shared { model, ..shared }),
+        })
     }
 }
 

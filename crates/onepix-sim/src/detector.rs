@@ -114,13 +114,7 @@ impl SimulatedDetector {
         for w in work {
             let len = w.to - w.from;
             let start = out.len();
-            out.resize(
-                start + len,
-                Sample {
-                    sequence: 0,
-                    value: 0.0,
-                },
-            );
+            out.reserve(len);
             let factors = if model.drift && model.fidelity != crate::Fidelity::Noiseless {
                 self.factors.clear();
                 for _ in 0..len {
@@ -138,8 +132,15 @@ impl SimulatedDetector {
                 w.seq,
                 w.counter,
                 factors,
-                &mut out[start..],
+                &mut out.spare_capacity_mut()[..len],
             );
+            // SAFETY: `fill` writes every one of the `len` spare elements (it zips `out` with
+            // the `len` codes and writes each slot); writing them here instead of zero-filling
+            // first saves a pass over 16 bytes per sample.
+            #[allow(unsafe_code)]
+            unsafe {
+                out.set_len(start + len);
+            }
             total += len;
         }
         total

@@ -251,6 +251,14 @@ impl Extras {
         OpticalWeights { on, off }
     }
 
+    /// `(fill, contrast)` when the illumination is uniform, so on[p] = fill·O[p] and
+    /// off[p] = O[p]/contrast (0 without contrast) are computed per pixel, exactly as
+    /// [`Extras::optical_weights`] does, without materialising the two N² vectors.
+    pub(crate) fn uniform_weights(&self) -> Option<(f64, Option<f64>)> {
+        (self.illumination == Illumination::Uniform)
+            .then(|| (self.fill_factor.unwrap_or(1.0), self.dmd_contrast))
+    }
+
     /// Input-referred current noise σ of the electronics (TIA Johnson noise sqrt(4 k_B T B / R_f)), 0 without a TIA.
     ///
     /// Non-physical inputs (negative temperature or bandwidth) give 0 rather than NaN; callers

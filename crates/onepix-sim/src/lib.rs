@@ -15,6 +15,7 @@ pub mod detector;
 pub mod error;
 pub mod extras;
 pub mod fidelity;
+mod mem;
 mod model;
 pub mod modulator;
 mod rng;

@@ -6,15 +6,30 @@
 //! is one table look-up. A measurement is then a handful of multiplications and one normal draw.
 
 use crate::bench::BenchConfig;
-use crate::extras::Extras;
+use crate::extras::{Extras, OpticalWeights};
 use crate::fidelity::{
     photon_skewness, Fidelity, AUTO_SKEWNESS_TOLERANCE, AUTO_VARIANCE_TOLERANCE,
 };
-use crate::rng::{measurement_rng, normal, poisson, stream_key, PoissonSampler};
+use crate::rng::{
+    measurement_rng, normal, poisson, stream_key, BlockNormals, PoissonSampler, BLOCK_LEN,
+};
+use crate::scene::Scene;
 use crate::SimError;
 use onepix_core::{BitMask, Sample};
 use onepix_physics::constants::ELEMENTARY_CHARGE_C;
-use std::sync::Arc;
+use std::mem::MaybeUninit;
+use std::sync::{Arc, OnceLock};
+
+/// `(D, D₂)` of Walsh half `k` from `[D₀, D₂₀]` and `[D_k, D₂_k]`: Σ H⁺_k·x = (X₀ + X_k)/2 and
+/// Σ H⁻_k·x = (X₀ − X_k)/2.
+#[inline(always)]
+fn walsh_half(c0: [f64; 2], ck: [f64; 2], negative: bool) -> (f64, f64) {
+    if negative {
+        (0.5 * (c0[0] - ck[0]), 0.5 * (c0[1] - ck[1]))
+    } else {
+        (0.5 * (c0[0] + ck[0]), 0.5 * (c0[1] + ck[1]))
+    }
+}
 
 /// Below this many photons per second on the detector the paper's photon-matrix term is drawn as
 /// a (scaled) Poisson in `fast`; above it a Gaussian of the same mean and variance (skewness < 1 %).
@@ -28,6 +43,8 @@ pub(crate) const MASK_FLAG: u32 = 1 << 31;
 
 /// Stream purposes, so the drift walk never shares randomness with the measurement noise.
 const PURPOSE_NOISE: u64 = 1;
+/// See [`PURPOSE_NOISE`].
+const PURPOSE_NORMALS: u64 = 3;
 /// See [`PURPOSE_NOISE`].
 pub(crate) const PURPOSE_DRIFT: u64 = 2;
 
@@ -57,12 +74,18 @@ pub(crate) struct Model {
     pub size: usize,
     /// The concrete level in use (never `Auto`).
     pub fidelity: Fidelity,
-    /// `[fwht(on − off)_k, fwht(on² − off²)_k]`, interleaved so one look-up is one cache line.
-    pub coeffs: Vec<[f64; 2]>,
+    /// D = fwht(on − off).
+    pub diff: Vec<f64>,
+    /// D₂ = fwht(on² − off²) (a separate vector: both are read in order for natural plans, and
+    /// building an interleaved copy cost a 16 MB write at 1024²).
+    pub diff_sq: Vec<f64>,
     pub off_sum: f64,
     pub off_sq_sum: f64,
-    pub on: Vec<f64>,
-    pub off: Vec<f64>,
+    /// The scene the weights come from (shared, not copied).
+    scene: Scene,
+    /// Per-pixel on/off weights, built on first use: only masks and `paper` need them, and at
+    /// 1024² they are 16 MB the Walsh path never reads.
+    weights: OnceLock<OpticalWeights>,
     /// g = floor(P_inp/E_γ)/N²: photons per second per unit of weight (Eqs. 14–15).
     pub photons_per_weight: f64,
     /// R·E_γ: the current of one photon per second.
@@ -86,39 +109,119 @@ pub(crate) struct Model {
     pub apply_read_out: bool,
     pub drift: bool,
     pub noise_key: u64,
+    /// Key of the per-block normal streams ([`BlockNormals`]).
+    pub normal_key: u64,
     pub drift_key: u64,
     pub threads: usize,
 }
 
+/// The measurements `Auto` resolves over: natural indices and how many polarities each has
+/// (codes `k << 1 | s` for `s < polarities`).
+pub(crate) struct PlanCodes<'a> {
+    pub order: &'a [u32],
+    pub polarities: u32,
+}
+
+/// Write on − off to `d` and on² − off² to `d2` for scene values `o` (uniform illumination:
+/// on = fill·O, off = O/contrast, 0 without contrast), returning (Σ off, Σ off²) in index order.
+fn uniform_diffs(
+    o: &[f64],
+    fill: f64,
+    contrast: Option<f64>,
+    d: &mut [f64],
+    d2: &mut [f64],
+) -> (f64, f64) {
+    let on = |v: f64| if fill == 1.0 { v } else { fill * v };
+    match contrast {
+        None => {
+            for ((d, d2), &v) in d.iter_mut().zip(d2.iter_mut()).zip(o) {
+                let a = on(v);
+                *d = a;
+                *d2 = a * a;
+            }
+            (0.0, 0.0)
+        }
+        Some(c) => {
+            let (mut s, mut s2) = (0.0, 0.0);
+            for ((d, d2), &v) in d.iter_mut().zip(d2.iter_mut()).zip(o) {
+                let (a, b) = (on(v), v / c);
+                *d = a - b;
+                *d2 = a * a - b * b;
+                s += b;
+                s2 += b * b;
+            }
+            (s, s2)
+        }
+    }
+}
+
 impl Model {
     /// Precompute the physics for `config` (validated by the caller); `Auto` resolves over
-    /// `measurements` (codes), or over every pattern when `None`.
-    pub fn new(config: &BenchConfig, measurements: Option<&[u32]>) -> Result<Self, SimError> {
+    /// `measurements`, or over every pattern when `None`.
+    pub fn new(
+        config: &BenchConfig,
+        measurements: Option<PlanCodes<'_>>,
+    ) -> Result<Self, SimError> {
         let n = config.scene.size();
         let pixels = n * n;
-        let weights = config.extras.optical_weights(&config.scene);
-        let (on, off) = (weights.on, weights.off);
-        if on.len() != pixels || off.len() != pixels {
-            return Err(SimError::Acquisition {
-                detail: format!(
-                    "optical weights have {} / {} values for a {n}×{n} scene",
-                    on.len(),
-                    off.len()
-                ),
-            });
-        }
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
             .min(4);
-        let mut diff: Vec<f64> = on.iter().zip(&off).map(|(a, b)| a - b).collect();
-        let mut diff_sq: Vec<f64> = on.iter().zip(&off).map(|(a, b)| a * a - b * b).collect();
-        let fwht_threads = if pixels >= 1 << 16 { threads } else { 1 };
-        onepix_fwht::fwht_parallel(&mut diff, fwht_threads)?;
-        onepix_fwht::fwht_parallel(&mut diff_sq, fwht_threads)?;
-        let coeffs: Vec<[f64; 2]> = diff.iter().zip(&diff_sq).map(|(&a, &b)| [a, b]).collect();
-        drop((diff, diff_sq));
-        let off_sum: f64 = off.iter().sum();
-        let off_sq_sum: f64 = off.iter().map(|w| w * w).sum();
+        let weights = OnceLock::new();
+        // Zeroed allocations are lazily mapped: the threads below touch their halves first.
+        let mut diff = vec![0.0; pixels];
+        let mut diff_sq = vec![0.0; pixels];
+        crate::mem::advise_huge_pages(&mut diff);
+        crate::mem::advise_huge_pages(&mut diff_sq);
+        let (off_sum, off_sq_sum);
+        if let Some((fill, contrast)) = config.extras.uniform_weights() {
+            let o = config.scene.transmittance();
+            if pixels >= 1 << 16 && threads > 1 {
+                let half = pixels / 2;
+                let (d_a, d_b) = diff.split_at_mut(half);
+                let (d2_a, d2_b) = diff_sq.split_at_mut(half);
+                let ((s_a, s2_a), (s_b, s2_b)) = std::thread::scope(|sc| {
+                    let h = sc.spawn(|| uniform_diffs(&o[half..], fill, contrast, d_b, d2_b));
+                    let a = uniform_diffs(&o[..half], fill, contrast, d_a, d2_a);
+                    (a, h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                });
+                off_sum = s_a + s_b;
+                off_sq_sum = s2_a + s2_b;
+            } else {
+                (off_sum, off_sq_sum) = uniform_diffs(o, fill, contrast, &mut diff, &mut diff_sq);
+            }
+        } else {
+            let w = config.extras.optical_weights(&config.scene);
+            if w.on.len() != pixels || w.off.len() != pixels {
+                return Err(SimError::Acquisition {
+                    detail: format!(
+                        "optical weights have {} / {} values for a {n}×{n} scene",
+                        w.on.len(),
+                        w.off.len()
+                    ),
+                });
+            }
+            for (((d, d2), a), b) in diff.iter_mut().zip(&mut diff_sq).zip(&w.on).zip(&w.off) {
+                *d = a - b;
+                *d2 = a * a - b * b;
+            }
+            off_sum = w.off.iter().sum();
+            off_sq_sum = w.off.iter().map(|v| v * v).sum();
+            let _ = weights.set(w);
+        }
+        if pixels >= 1 << 16 && threads > 1 {
+            // Two independent transforms: one per thread beats two 2-thread transforms in turn.
+            let (a, b) = std::thread::scope(|sc| {
+                let h = sc.spawn(|| onepix_fwht::fwht(&mut diff_sq));
+                let a = onepix_fwht::fwht(&mut diff);
+                (a, h.join())
+            });
+            a?;
+            b.unwrap_or_else(|p| std::panic::resume_unwind(p))?;
+        } else {
+            onepix_fwht::fwht(&mut diff)?;
+            onepix_fwht::fwht(&mut diff_sq)?;
+        }
 
         let det = &config.detector;
         let photon_energy_j = onepix_physics::photon_energy_j(config.wavelength_m);
@@ -136,11 +239,12 @@ impl Model {
         let mut model = Self {
             size: n,
             fidelity: config.fidelity,
-            coeffs,
+            diff,
+            diff_sq,
             off_sum,
             off_sq_sum,
-            on,
-            off,
+            scene: config.scene.clone(),
+            weights,
             photons_per_weight,
             photon_current_a,
             signal_a_per_weight: photon_current_a * photons_per_weight,
@@ -157,12 +261,17 @@ impl Model {
             drift: config.extras.source_drift.is_some(),
             extras: config.extras.clone(),
             noise_key: stream_key(config.seed, PURPOSE_NOISE),
+            normal_key: stream_key(config.seed, PURPOSE_NORMALS),
             drift_key: stream_key(config.seed, PURPOSE_DRIFT),
             threads,
         };
         if model.fidelity == Fidelity::Auto {
             model.fidelity = match measurements {
-                Some(codes) => model.resolve_auto(codes.iter().copied()),
+                Some(plan) => model.resolve_auto(
+                    plan.order
+                        .iter()
+                        .flat_map(|&k| (0..plan.polarities).map(move |s| k << 1 | s)),
+                ),
                 None => model.resolve_auto(0..(pixels as u32) * 2),
             };
         }
@@ -173,6 +282,12 @@ impl Model {
             });
         }
         Ok(model)
+    }
+
+    /// The per-pixel on/off weights (computed on first use).
+    pub fn weights(&self) -> &OpticalWeights {
+        self.weights
+            .get_or_init(|| self.extras.optical_weights(&self.scene))
     }
 
     /// `fast` if its predicted error against `photon` stays under the tolerances for the
@@ -228,17 +343,26 @@ impl Model {
             let m = &loaded.masks[(code & !MASK_FLAG) as usize];
             (m.sum_diff, m.sum_diff_sq)
         } else {
-            // Σ H⁺_k·x = (X_0 + X_k)/2 and Σ H⁻_k·x = (X_0 − X_k)/2.
-            let c0 = self.coeffs[0];
-            let ck = self.coeffs[(code >> 1) as usize];
-            if code & 1 == 0 {
-                (0.5 * (c0[0] + ck[0]), 0.5 * (c0[1] + ck[1]))
-            } else {
-                (0.5 * (c0[0] - ck[0]), 0.5 * (c0[1] - ck[1]))
-            }
+            let k = (code >> 1) as usize;
+            walsh_half(
+                [self.diff[0], self.diff_sq[0]],
+                [self.diff[k], self.diff_sq[k]],
+                code & 1 == 1,
+            )
         };
         // Rounding in the transform can leave −1e-16 where the exact sum is 0.
         ((self.off_sum + d).max(0.0), (self.off_sq_sum + d2).max(0.0))
+    }
+
+    /// A of Walsh half `k` (negative?) from D alone: what the reference rows need.
+    #[inline]
+    pub fn walsh_a(&self, d0: f64, dk: f64, negative: bool) -> f64 {
+        let d = if negative {
+            0.5 * (d0 - dk)
+        } else {
+            0.5 * (d0 + dk)
+        };
+        (self.off_sum + d).max(0.0)
     }
 
     /// The mean current of a measurement with weight sum `a` (no drift, no read-out): the
@@ -250,12 +374,14 @@ impl Model {
 
     /// The weight sums of an arbitrary mask (one pass over its set bits).
     pub fn mask_sums(&self, mask: &BitMask) -> (f64, f64) {
+        let w = self.weights();
+        let (w_on, w_off) = (&w.on, &w.off);
         let (mut d, mut d2) = (0.0, 0.0);
         for (w, word) in mask.words().iter().enumerate() {
             let mut bits = *word;
             while bits != 0 {
                 let p = w * 64 + bits.trailing_zeros() as usize;
-                let (on, off) = (self.on[p], self.off[p]);
+                let (on, off) = (w_on[p], w_off[p]);
                 d += on - off;
                 d2 += on * on - off * off;
                 bits &= bits - 1;
@@ -276,9 +402,12 @@ impl Model {
         }
     }
 
-    /// Fill `out` with the samples of patterns `codes` (one each), the first being detector
-    /// trigger `seq0` and bench measurement `counter0`; `factors` are the drift factors per
-    /// measurement (`None` = no drift).
+    /// Write every element of `out` with the samples of patterns `codes` (one each, same
+    /// length), the first being detector trigger `seq0` and bench measurement `counter0`;
+    /// `factors` are the drift factors per measurement (`None` = no drift).
+    ///
+    /// # Panics
+    /// Panics if `codes` and `out` differ in length (a programmer error).
     pub fn fill(
         &self,
         loaded: &Loaded,
@@ -286,21 +415,39 @@ impl Model {
         seq0: u64,
         counter0: u64,
         factors: Option<&[f64]>,
-        out: &mut [Sample],
+        out: &mut [MaybeUninit<Sample>],
     ) {
-        debug_assert_eq!(codes.len(), out.len());
+        // The detector relies on every element of `out` being written.
+        assert_eq!(codes.len(), out.len(), "one code per sample slot");
         let len = codes.len();
         let threads = if len >= 1 << 15 { self.threads } else { 1 };
         if threads <= 1 {
             self.fill_serial(loaded, codes, seq0, counter0, factors, out);
             return;
         }
-        let chunk = len.div_ceil(threads);
+        // Split at counters that start a normal block, so no thread discards draws.
+        let chunk = len.div_ceil(threads) as u64;
+        let mut bounds = vec![0usize];
+        for t in 1..threads as u64 {
+            let at = (counter0 + t * chunk).div_ceil(BLOCK_LEN) * BLOCK_LEN - counter0;
+            bounds.push((at as usize).clamp(*bounds.last().unwrap_or(&0), len));
+        }
+        bounds.push(len);
         std::thread::scope(|s| {
-            for (i, (c, o)) in codes.chunks(chunk).zip(out.chunks_mut(chunk)).enumerate() {
-                let off = (i * chunk) as u64;
-                let f = factors.map(|f| &f[i * chunk..i * chunk + c.len()]);
-                s.spawn(move || self.fill_serial(loaded, c, seq0 + off, counter0 + off, f, o));
+            let (mut codes, mut out) = (codes, out);
+            for w in bounds.windows(2) {
+                let (from, to) = (w[0], w[1]);
+                let (c, rest_c) = codes.split_at(to - from);
+                let (o, rest_o) = std::mem::take(&mut out).split_at_mut(to - from);
+                (codes, out) = (rest_c, rest_o);
+                let f = factors.map(|f| &f[from..to]);
+                let off = from as u64;
+                if to == len {
+                    // The last piece on this thread: one spawn fewer.
+                    self.fill_serial(loaded, c, seq0 + off, counter0 + off, f, o);
+                } else {
+                    s.spawn(move || self.fill_serial(loaded, c, seq0 + off, counter0 + off, f, o));
+                }
             }
         });
     }
@@ -312,7 +459,7 @@ impl Model {
         seq0: u64,
         counter0: u64,
         factors: Option<&[f64]>,
-        out: &mut [Sample],
+        out: &mut [MaybeUninit<Sample>],
     ) {
         // One match outside the loop so each level's loop is tight.
         match self.fidelity {
@@ -332,7 +479,7 @@ impl Model {
                 counter0,
                 factors,
                 out,
-                |m, _, a, _, f, rng| m.photon_value(a, f, rng),
+                |m, _, a, _, f, c| m.photon_value(a, f, &mut measurement_rng(m.noise_key, c)),
             ),
             Fidelity::Paper => self.fill_with(
                 loaded,
@@ -341,17 +488,28 @@ impl Model {
                 counter0,
                 factors,
                 out,
-                |m, code, a, _, f, rng| m.paper_value(loaded, code, a, f, rng),
+                |m, code, a, _, f, c| {
+                    m.paper_value(loaded, code, a, f, &mut measurement_rng(m.noise_key, c))
+                },
             ),
-            Fidelity::Fast | Fidelity::Auto => self.fill_with(
-                loaded,
-                codes,
-                seq0,
-                counter0,
-                factors,
-                out,
-                |m, _, a, a2, f, rng| m.fast_value(a, a2, f, rng),
-            ),
+            Fidelity::Fast | Fidelity::Auto
+                if loaded.masks.is_empty() && factors.is_none() && !self.apply_read_out =>
+            {
+                self.fill_fast_walsh(codes, seq0, counter0, out)
+            }
+            Fidelity::Fast | Fidelity::Auto => {
+                let mut z = BlockNormals::new(self.normal_key, counter0);
+                self.fill_with(
+                    loaded,
+                    codes,
+                    seq0,
+                    counter0,
+                    factors,
+                    out,
+                    // Every counter draws its normal, used or not, so counters stay aligned.
+                    |m, _, a, a2, f, c| m.fast_value(a, a2, f, z.next(), c),
+                )
+            }
         }
     }
 
@@ -364,30 +522,80 @@ impl Model {
         seq0: u64,
         counter0: u64,
         factors: Option<&[f64]>,
-        out: &mut [Sample],
-        value: F,
+        out: &mut [MaybeUninit<Sample>],
+        mut value: F,
     ) where
-        F: Fn(&Self, u32, f64, f64, f64, &mut rand_xoshiro::SplitMix64) -> f64,
+        F: FnMut(&Self, u32, f64, f64, f64, u64) -> f64,
     {
         for (i, (&code, slot)) in codes.iter().zip(out.iter_mut()).enumerate() {
             let (a, a2) = self.sums(code, loaded);
             let f = factors.map_or(1.0, |f| f[i]);
-            let mut rng = measurement_rng(self.noise_key, counter0 + i as u64);
-            let mut v = value(self, code, a, a2, f, &mut rng);
+            let mut v = value(self, code, a, a2, f, counter0 + i as u64);
             if self.apply_read_out {
                 v = self.extras.read_out(v, self.max_photocurrent_a);
             }
-            *slot = Sample {
+            slot.write(Sample {
                 sequence: seq0 + i as u64,
                 value: v,
-            };
+            });
+        }
+    }
+
+    /// The `fast` loop of the common batch (Walsh halves only, no drift, ideal read-out) with
+    /// everything hoisted: the same values as the general loop, bit for bit.
+    fn fill_fast_walsh(
+        &self,
+        codes: &[u32],
+        seq0: u64,
+        counter0: u64,
+        out: &mut [MaybeUninit<Sample>],
+    ) {
+        const CHUNK: usize = 256;
+        let (d, d2) = (&self.diff[..], &self.diff_sq[..]);
+        let (c0, c20) = (d[0], d2[0]);
+        let mut z = BlockNormals::new(self.normal_key, counter0);
+        let mut normals = [0.0f64; CHUNK];
+        let mut coefs = [[0.0f64; 2]; CHUNK];
+        for (j, (codes, out)) in codes.chunks(CHUNK).zip(out.chunks_mut(CHUNK)).enumerate() {
+            // The coefficient look-ups first, in a loop of independent loads: in a scattered
+            // order (sequency, cake-cutting) each is a cache miss, and this way many are in
+            // flight at once instead of one per long iteration.
+            let coefs = &mut coefs[..codes.len()];
+            for (c, &code) in coefs.iter_mut().zip(codes) {
+                let k = (code >> 1) as usize;
+                *c = [d[k], d2[k]];
+            }
+            // The normals next, in their own loop, so the generator's and the arithmetic's
+            // dependency chains do not share one long loop body.
+            let normals = &mut normals[..codes.len()];
+            for x in normals.iter_mut() {
+                *x = z.next();
+            }
+            let base = (j * CHUNK) as u64;
+            for (i, (((&code, slot), &zi), &ck)) in codes
+                .iter()
+                .zip(out.iter_mut())
+                .zip(&*normals)
+                .zip(&*coefs)
+                .enumerate()
+            {
+                let (dk, d2k) = walsh_half([c0, c20], ck, code & 1 == 1);
+                let a = (self.off_sum + dk).max(0.0);
+                let a2 = (self.off_sq_sum + d2k).max(0.0);
+                let i = base + i as u64;
+                slot.write(Sample {
+                    sequence: seq0 + i,
+                    value: self.fast_value(a, a2, 1.0, zi, counter0 + i),
+                });
+            }
         }
     }
 
     /// `fast`: Eq. 19's mean plus the paper's photon-matrix statistics and Step 7's three
-    /// Gaussian terms, drawn as one normal of the combined variance.
+    /// Gaussian terms, drawn as one normal of the combined variance; `z` is measurement
+    /// `counter`'s standard normal.
     #[inline(always)]
-    fn fast_value(&self, a: f64, a2: f64, f: f64, rng: &mut rand_xoshiro::SplitMix64) -> f64 {
+    fn fast_value(&self, a: f64, a2: f64, f: f64, z: f64, counter: u64) -> f64 {
         let photocurrent = f * self.signal_a_per_weight * a + self.background_a;
         let mean = photocurrent + self.dark_a;
         // σ_P² + σ_D² + σ_th² + σ_e², σ_P from this measurement's own mean photocurrent.
@@ -395,16 +603,14 @@ impl Model {
         let photons = f * self.photons_per_weight * a;
         if photons >= FAST_GAUSSIAN_MIN_PHOTONS || a2 <= 0.0 {
             let var = step7_var + f * self.photon_var_a2_per_weight2 * a2;
-            mean + var.sqrt() * normal(rng)
+            mean + var.sqrt() * z
         } else {
             // Σ_p w_p·Poisson(g): mean g·A, variance g·A₂. A Poisson of mean g·A²/A₂ scaled by
             // A₂/A has both, and is the exact distribution for binary weights.
             let scale = a2 / a;
-            let counted = scale * poisson(rng, photons / scale);
-            self.photon_current_a * counted
-                + self.background_a
-                + self.dark_a
-                + step7_var.sqrt() * normal(rng)
+            let mut rng = measurement_rng(self.noise_key, counter);
+            let counted = scale * poisson(&mut rng, photons / scale);
+            self.photon_current_a * counted + self.background_a + self.dark_a + step7_var.sqrt() * z
         }
     }
 
@@ -433,12 +639,13 @@ impl Model {
         rng: &mut rand_xoshiro::SplitMix64,
     ) -> f64 {
         let pixel = PoissonSampler::new(f * self.photons_per_weight);
+        let weights = self.weights();
         let mut photons = 0.0;
         for p in 0..self.size * self.size {
             let w = if Self::pixel_on(code, p, loaded) {
-                self.on[p]
+                weights.on[p]
             } else {
-                self.off[p]
+                weights.off[p]
             };
             let b = pixel.draw(rng);
             photons += b * w;

@@ -75,10 +75,30 @@ impl SimulatedModulator {
             ));
         }
         let count = (n * n) as u32;
+        // The common case in one tight pass: valid Walsh halves only. Anything else (a mask, an
+        // index out of range) marks the batch for the checking pass below.
+        const SLOW: u32 = u32::MAX;
+        let codes: Vec<u32> = batch
+            .patterns
+            .iter()
+            .map(|p| match p {
+                Pattern::Walsh { index, polarity } if *index < count => {
+                    index << 1 | u32::from(*polarity == Polarity::Negative)
+                }
+                _ => SLOW,
+            })
+            .collect();
+        if !codes.contains(&SLOW) {
+            return Ok(Loaded {
+                codes,
+                masks: Vec::new(),
+            });
+        }
         let mut loaded = Loaded {
-            codes: Vec::with_capacity(batch.patterns.len()),
+            codes,
             masks: Vec::new(),
         };
+        loaded.codes.clear();
         for (i, pattern) in batch.patterns.iter().enumerate() {
             let code = match pattern {
                 Pattern::Walsh { index, polarity } => {

@@ -1,13 +1,20 @@
 //! Random streams and the Poisson sampler the fidelity levels share.
 //!
-//! Every measurement gets its own counter-based stream keyed by (seed, measurement counter), so the
-//! values do not depend on how the engine batches patterns, how the detector is read in chunks,
-//! or how many threads generate a chunk: same seed, same bytes.
+//! Randomness is counter-based, so the values do not depend on how the engine batches patterns,
+//! how the detector is read in chunks, or how many threads generate a chunk: same seed, same
+//! bytes. Two kinds of stream:
+//! - [`BlockNormals`]: the one standard normal every measurement of `fast` (and the Step-7 normal
+//!   of `photon`) needs. Measurement counters are grouped in aligned blocks of [`BLOCK_LEN`]; each
+//!   block is one Xoshiro256++ stream keyed by (seed, block), and normal `c` is the `c mod
+//!   BLOCK_LEN`-th draw of its block's stream. Seeding costs once per block instead of once per
+//!   draw; a read starting inside a block discards the draws before it.
+//! - [`measurement_rng`]: a SplitMix64 stream per (seed, measurement counter), for draws whose
+//!   count varies with the measurement (Poisson, the paper's photon matrix, drift).
 
 use rand::Rng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
-use rand_xoshiro::SplitMix64;
+use rand_xoshiro::{SplitMix64, Xoshiro256PlusPlus};
 
 /// Largest mean drawn with `rand_distr`'s exact Poisson sampler; above it a rounded normal is used.
 ///
@@ -38,6 +45,50 @@ pub fn measurement_rng(key: u64, counter: u64) -> SplitMix64 {
     SplitMix64::seed_from_u64(mix64(
         key ^ mix64(counter.wrapping_add(0x2545_f491_4f6c_dd1d)),
     ))
+}
+
+/// Measurement counters per [`BlockNormals`] stream.
+pub const BLOCK_LEN: u64 = 4096;
+
+/// The standard normals of consecutive measurement counters, one per counter (see the module doc).
+#[derive(Debug, Clone)]
+pub struct BlockNormals {
+    key: u64,
+    /// Counter of the next normal.
+    counter: u64,
+    rng: Xoshiro256PlusPlus,
+}
+
+impl BlockNormals {
+    /// The normals from measurement `counter` on, under `key`.
+    pub fn new(key: u64, counter: u64) -> Self {
+        let mut s = Self {
+            key,
+            counter,
+            rng: Self::block_rng(key, counter / BLOCK_LEN),
+        };
+        // Starting inside a block: skip the draws of the earlier counters of that block.
+        for _ in 0..counter % BLOCK_LEN {
+            let _: f64 = StandardNormal.sample(&mut s.rng);
+        }
+        s
+    }
+
+    fn block_rng(key: u64, block: u64) -> Xoshiro256PlusPlus {
+        Xoshiro256PlusPlus::seed_from_u64(mix64(
+            key ^ mix64(block.wrapping_add(0x4f1b_bcdc_bfa5_3e0b)),
+        ))
+    }
+
+    /// The normal of the next counter.
+    #[inline(always)]
+    pub fn next(&mut self) -> f64 {
+        if self.counter.is_multiple_of(BLOCK_LEN) {
+            self.rng = Self::block_rng(self.key, self.counter / BLOCK_LEN);
+        }
+        self.counter += 1;
+        StandardNormal.sample(&mut self.rng)
+    }
 }
 
 /// One standard normal draw.
@@ -133,6 +184,43 @@ mod tests {
         assert_eq!(poisson(&mut rng, 0.0), 0.0);
         assert_eq!(poisson(&mut rng, -1.0), 0.0);
         assert_eq!(poisson(&mut rng, f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn block_normals_do_not_depend_on_where_a_read_starts() {
+        let key = stream_key(3, 1);
+        let mut all = BlockNormals::new(key, 0);
+        let reference: Vec<f64> = (0..3 * BLOCK_LEN).map(|_| all.next()).collect();
+        for start in [
+            1,
+            17,
+            BLOCK_LEN - 1,
+            BLOCK_LEN,
+            BLOCK_LEN + 5,
+            2 * BLOCK_LEN + 100,
+        ] {
+            let mut part = BlockNormals::new(key, start);
+            for (c, expected) in reference.iter().enumerate().skip(start as usize) {
+                assert_eq!(
+                    part.next().to_bits(),
+                    expected.to_bits(),
+                    "start {start} c {c}"
+                );
+            }
+        }
+        // Blocks are distinct streams and other seeds differ.
+        assert_ne!(reference[0], reference[BLOCK_LEN as usize]);
+        assert_ne!(BlockNormals::new(stream_key(4, 1), 0).next(), reference[0]);
+        // Standard normal moments over the 12 288 draws.
+        let n = reference.len() as f64;
+        let mean = reference.iter().sum::<f64>() / n;
+        let var = reference
+            .iter()
+            .map(|z| (z - mean) * (z - mean))
+            .sum::<f64>()
+            / (n - 1.0);
+        assert!(mean.abs() < 5.0 / n.sqrt(), "{mean}");
+        assert!((var - 1.0).abs() < 5.0 * (2.0 / n).sqrt(), "{var}");
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! N equals the same scene at 2N area-averaged down to N, so results at different N compare.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Smallest allowed grid side (macro pixels).
 pub const MIN_SIZE: usize = 2;
@@ -23,7 +24,8 @@ const LUMA_709: [f64; 3] = [0.2126, 0.7152, 0.0722];
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scene {
     size: usize,
-    transmittance: Vec<f64>,
+    /// Shared, so cloning a bench configuration does not copy N² values.
+    transmittance: Arc<Vec<f64>>,
 }
 
 /// Why a scene could not be built.
@@ -149,7 +151,7 @@ impl Scene {
         }
         Ok(Scene {
             size,
-            transmittance,
+            transmittance: Arc::new(transmittance),
         })
     }
 
@@ -164,7 +166,7 @@ impl Scene {
         }
         Ok(Scene {
             size,
-            transmittance: vec![transmittance; size * size],
+            transmittance: Arc::new(vec![transmittance; size * size]),
         })
     }
 
@@ -228,7 +230,7 @@ impl Scene {
         };
         Ok(Scene {
             size,
-            transmittance: values,
+            transmittance: Arc::new(values),
         })
     }
 
@@ -271,7 +273,7 @@ impl Scene {
         clamp_unit(&mut values);
         Ok(Scene {
             size,
-            transmittance: values,
+            transmittance: Arc::new(values),
         })
     }
 
@@ -381,7 +383,7 @@ fn decode_png(bytes: &[u8], size: usize, path: Option<&Path>) -> Result<Scene, S
     clamp_unit(&mut values);
     Ok(Scene {
         size,
-        transmittance: values,
+        transmittance: Arc::new(values),
     })
 }
 

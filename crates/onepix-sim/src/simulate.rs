@@ -5,7 +5,7 @@
 //! simulator exercises the same contract as hardware, then reconstructs the noisy image and the
 //! noiseless reference and compares them.
 
-use crate::model::Loaded;
+use crate::model::{Loaded, Model, PlanCodes};
 use crate::{BenchConfig, Fidelity, OpticalBench, SimError};
 use onepix_core::ordering::{pattern_count, Ordering};
 use onepix_core::reconstruct::{normalised_signal, reconstruct_into, Capture};
@@ -70,8 +70,8 @@ pub struct SimulationResult {
     pub elapsed_s: f64,
 }
 
-/// The pattern projected at position `j` of the acquisition.
-#[inline]
+/// The pattern projected at position `j` of the acquisition (tests build batches with it).
+#[cfg(test)]
 fn pattern_at(order: &[u32], j: usize, per_pattern: usize, polarities: usize) -> Pattern {
     let r = j / per_pattern;
     let polarity = if polarities == 1 || (j % per_pattern) & 1 == 0 {
@@ -83,6 +83,125 @@ fn pattern_at(order: &[u32], j: usize, per_pattern: usize, polarities: usize) ->
         index: order[r],
         polarity,
     }
+}
+
+/// Patterns per simulated DMD upload when not pacing in real time (at most `pattern_memory`).
+///
+/// Streaming the plan in uploads of this size keeps the pattern descriptors, the compiled codes
+/// and the sample chunk in cache (about 2 + 0.5 + 2 MB) instead of three fresh buffers of up to
+/// 32 MB each at 1024², and stays a multiple of the noise streams' block so no read discards
+/// draws. Batching never changes a sample (tested).
+const STREAM_BATCH: usize = 1 << 17;
+
+/// Make `out` the patterns of acquisition positions `begin..end`, overwriting in place (one
+/// pass: clearing first would walk the old descriptors once more to drop them), with no
+/// division per pattern.
+fn set_patterns(
+    out: &mut Vec<Pattern>,
+    order: &[u32],
+    (begin, end): (usize, usize),
+    per_pattern: usize,
+    polarities: usize,
+) {
+    out.resize(
+        end - begin,
+        Pattern::Walsh {
+            index: 0,
+            polarity: Polarity::Positive,
+        },
+    );
+    if polarities == 2 && per_pattern == 2 && begin % 2 == 0 {
+        for (pair, &index) in out.chunks_exact_mut(2).zip(&order[begin / 2..]) {
+            pair[0] = Pattern::Walsh {
+                index,
+                polarity: Polarity::Positive,
+            };
+            pair[1] = Pattern::Walsh {
+                index,
+                polarity: Polarity::Negative,
+            };
+        }
+        if (end - begin) % 2 == 1 {
+            out[end - begin - 1] = Pattern::Walsh {
+                index: order[(end - 1) / 2],
+                polarity: Polarity::Positive,
+            };
+        }
+        return;
+    }
+    let (mut r, mut s) = (begin / per_pattern, begin % per_pattern);
+    for slot in out.iter_mut() {
+        let polarity = if polarities == 1 || s & 1 == 0 {
+            Polarity::Positive
+        } else {
+            Polarity::Negative
+        };
+        *slot = Pattern::Walsh {
+            index: order[r],
+            polarity,
+        };
+        s += 1;
+        if s == per_pattern {
+            s = 0;
+            r += 1;
+        }
+    }
+}
+
+/// Append one measurement row per complete group of `per_pattern` samples at the front of
+/// `samples`, checking sequence numbers from `first_sequence`, and remove those samples; returns
+/// how many samples were consumed.
+fn take_rows(
+    samples: &mut Vec<Sample>,
+    first_sequence: u64,
+    per_pattern: usize,
+    polarities: usize,
+    averages: u32,
+    rows: &mut Vec<[f64; 2]>,
+) -> Result<usize, SimError> {
+    let used = samples.len() / per_pattern * per_pattern;
+    let chunk = &samples[..used];
+    // Sequence numbers must run on from `first_sequence`: XOR-accumulate the differences in a
+    // branch-free pass, and look for the culprit only when one is off.
+    let off = chunk
+        .iter()
+        .zip(first_sequence..)
+        .fold(0u64, |acc, (s, want)| acc | (s.sequence ^ want));
+    if let Some((i, s)) = (off != 0)
+        .then(|| {
+            chunk
+                .iter()
+                .enumerate()
+                .find(|(i, s)| s.sequence != first_sequence + *i as u64)
+        })
+        .flatten()
+    {
+        return Err(SimError::Acquisition {
+            detail: format!(
+                "sample {} carries sequence number {} (dropped or doubled trigger)",
+                first_sequence + i as u64,
+                s.sequence
+            ),
+        });
+    }
+    match (polarities, averages) {
+        // The common cases as plain loops: this pass touches every sample.
+        (2, 1) => rows.extend(chunk.chunks_exact(2).map(|c| [c[0].value, c[1].value])),
+        (1, 1) => rows.extend(chunk.iter().map(|s| [s.value, f64::NAN])),
+        _ => {
+            let inv_avg = 1.0 / f64::from(averages);
+            rows.extend(chunk.chunks_exact(per_pattern).map(|c| {
+                let mut row = [0.0, f64::NAN];
+                for (s, slot) in row.iter_mut().enumerate().take(polarities) {
+                    let sum: f64 = c.iter().skip(s).step_by(polarities).map(|x| x.value).sum();
+                    *slot = sum * inv_avg;
+                }
+                row
+            }))
+        }
+    }
+    samples.drain(..used);
+    Ok(used)
 }
 
 /// Run `plan` on a bench built from `config`, through the simulated Modulator + Detector.
@@ -108,12 +227,13 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
         Capture::Differential => 2,
         Capture::SingleEnded => 1,
     };
-    let codes: Vec<u32> = order
-        .iter()
-        .flat_map(|&k| (0..polarities as u32).map(move |s| k << 1 | s))
-        .collect();
-    let bench = OpticalBench::build(config.clone(), Some(&codes))?;
-    drop(codes);
+    let bench = OpticalBench::build(
+        config.clone(),
+        Some(PlanCodes {
+            order: &order,
+            polarities: polarities as u32,
+        }),
+    )?;
     let (mut dmd, mut det) = bench.pair();
 
     let per_pattern = polarities * plan.averages as usize;
@@ -139,21 +259,33 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
         dark_time_s: 0.0,
         trigger: TriggerMode::Internal,
     };
-    let batch_len = info.pattern_memory.min(total).max(1);
+    // Real time keeps one upload per memory-full: extra uploads would add stop/start gaps.
+    let upload = if config.real_time {
+        info.pattern_memory
+    } else {
+        info.pattern_memory.min(STREAM_BATCH)
+    };
+    let batch_len = upload.min(total).max(1);
     let mut batch = PatternBatch {
         size: n,
         patterns: Vec::with_capacity(batch_len),
         placement,
     };
-    let mut samples: Vec<Sample> = Vec::with_capacity(total);
+    let mut measurements: Vec<[f64; 2]> = Vec::with_capacity(m);
+    crate::mem::advise_huge_pages(&mut measurements);
+    let mut samples: Vec<Sample> = Vec::with_capacity(batch_len + per_pattern);
+    let mut consumed = 0u64;
     det.arm(total as u64)?;
     let mut begin = 0;
     while begin < total {
         let end = (begin + batch_len).min(total);
-        batch.patterns.clear();
-        batch
-            .patterns
-            .extend((begin..end).map(|j| pattern_at(&order, j, per_pattern, polarities)));
+        set_patterns(
+            &mut batch.patterns,
+            &order,
+            (begin, end),
+            per_pattern,
+            polarities,
+        );
         dmd.load(&batch)?;
         dmd.start(&timing)?;
         let timeout = if config.real_time {
@@ -161,99 +293,454 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
         } else {
             Duration::from_secs(1)
         };
-        while samples.len() < end {
-            let want = end - samples.len();
-            let got = det.read(&mut samples, want, timeout)?;
+        let mut received = 0;
+        while received < end - begin {
+            let got = det.read(&mut samples, end - begin - received, timeout)?;
             if got == 0 {
                 return Err(SimError::Acquisition {
                     detail: format!(
                         "detector finished after {} of {total} samples",
-                        samples.len()
+                        begin + received
                     ),
                 });
             }
+            received += got;
         }
         dmd.stop()?;
+        consumed += take_rows(
+            &mut samples,
+            consumed,
+            per_pattern,
+            polarities,
+            plan.averages,
+            &mut measurements,
+        )? as u64;
         begin = end;
     }
     det.disarm()?;
-    drop(batch);
+    drop((batch, samples));
 
-    if let Some((i, s)) = samples
-        .iter()
-        .enumerate()
-        .find(|(i, s)| s.sequence != *i as u64)
-    {
-        return Err(SimError::Acquisition {
-            detail: format!(
-                "sample {i} carries sequence number {} (dropped or doubled trigger)",
-                s.sequence
-            ),
-        });
-    }
-    let measurements: Vec<[f64; 2]> = match (polarities, plan.averages) {
-        // The common cases as plain loops: this pass touches every sample.
-        (2, 1) => samples
-            .chunks_exact(2)
-            .map(|c| [c[0].value, c[1].value])
-            .collect(),
-        (1, 1) => samples.iter().map(|s| [s.value, f64::NAN]).collect(),
-        _ => {
-            let inv_avg = 1.0 / f64::from(plan.averages);
-            samples
-                .chunks_exact(per_pattern)
-                .map(|c| {
-                    let mut row = [0.0, f64::NAN];
-                    for (s, slot) in row.iter_mut().enumerate().take(polarities) {
-                        let sum: f64 = c.iter().skip(s).step_by(polarities).map(|x| x.value).sum();
-                        *slot = sum * inv_avg;
-                    }
-                    row
-                })
-                .collect()
+    drop((dmd, det));
+    let fidelity = bench.fidelity();
+    let natural = matches!(plan.ordering, Ordering::Natural);
+    let out = match bench.into_model() {
+        Ok(mut model) => {
+            match fused_outputs(&mut model, n, &order, &measurements, plan.capture, natural) {
+                Some(out) => out,
+                // Non-finite or extreme values: the checked path reports what is wrong or
+                // copes. The model's coefficients may be spent: rebuild them.
+                None => {
+                    let model = Model::new(config, None)?;
+                    checked_outputs(&model, n, &order, &measurements, plan.capture)?
+                }
+            }
         }
+        Err(bench) => checked_outputs(bench.model(), n, &order, &measurements, plan.capture)?,
     };
-    drop(samples);
-    let model = bench.model();
+    Ok(SimulationResult {
+        snr_db: out.snr_db,
+        signal_snr_db: out.signal_snr_db,
+        order,
+        measurements,
+        reference_measurements: out.reference_measurements,
+        image: out.image,
+        reference: out.reference,
+        fidelity,
+        fidelity_requested: config.fidelity,
+        patterns_projected: total,
+        elapsed_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// What the reconstruction step adds to the measurements.
+struct Outputs {
+    reference_measurements: Vec<[f64; 2]>,
+    image: Vec<f64>,
+    reference: Vec<f64>,
+    snr_db: f64,
+    signal_snr_db: f64,
+}
+
+/// The noiseless mean currents of the rows of `order`.
+fn reference_rows(model: &Model, order: &[u32], capture: Capture) -> Vec<[f64; 2]> {
     let empty = Loaded::default();
-    let reference_measurements: Vec<[f64; 2]> = order
+    order
         .iter()
         .map(|&k| {
             let plus = model.mean_current_a(model.sums(k << 1, &empty).0);
-            let minus = match plan.capture {
+            let minus = match capture {
                 Capture::Differential => model.mean_current_a(model.sums(k << 1 | 1, &empty).0),
                 Capture::SingleEnded => f64::NAN,
             };
             [plus, minus]
         })
-        .collect();
+        .collect()
+}
 
+/// The outputs through onepix-core's validating API, one step at a time (the reference for
+/// [`fused_outputs`], and the path that produces its errors).
+fn checked_outputs(
+    model: &Model,
+    n: usize,
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    capture: Capture,
+) -> Result<Outputs, SimError> {
+    let reference_measurements = reference_rows(model, order, capture);
     let threads = if n * n >= 1 << 16 { 2 } else { 1 };
     let mut image = vec![0.0; n * n];
-    reconstruct_into(n, &order, &measurements, plan.capture, threads, &mut image)?;
+    reconstruct_into(n, order, measurements, capture, threads, &mut image)?;
     let mut reference = vec![0.0; n * n];
     reconstruct_into(
         n,
-        &order,
+        order,
         &reference_measurements,
-        plan.capture,
+        capture,
         threads,
         &mut reference,
     )?;
-    let y = normalised_signal(&order, &measurements, plan.capture)?;
-    let y_ref = normalised_signal(&order, &reference_measurements, plan.capture)?;
-    Ok(SimulationResult {
+    let y = normalised_signal(order, measurements, capture)?;
+    let y_ref = normalised_signal(order, &reference_measurements, capture)?;
+    Ok(Outputs {
         snr_db: metrics::snr_db(&reference, &image),
         signal_snr_db: metrics::snr_db(&y_ref, &y),
-        order,
-        measurements,
         reference_measurements,
         image,
         reference,
-        fidelity: bench.fidelity(),
-        fidelity_requested: config.fidelity,
-        patterns_projected: total,
-        elapsed_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Largest |value| for which the unscaled energy sums below cannot overflow or lose precision to
+/// underflow (the metrics divide by the largest magnitude first; in this range that changes
+/// only rounding).
+const SAFE_MAGNITUDE: f64 = 1e100;
+
+/// Energies of `reference` against `image` for an SNR: max |value|, Σ ref², Σ (ref − img)².
+#[derive(Debug, Clone, Copy, Default)]
+struct Energies {
+    max_abs: f64,
+    signal: f64,
+    error: f64,
+}
+
+impl Energies {
+    #[inline(always)]
+    fn add(&mut self, reference: f64, image: f64) {
+        // A plain comparison (not f64::max): NaN needs no care here, the sums carry it.
+        let (a, b) = (reference.abs(), image.abs());
+        let m = if a > b { a } else { b };
+        if m > self.max_abs {
+            self.max_abs = m;
+        }
+        self.signal += reference * reference;
+        let e = reference - image;
+        self.error += e * e;
+    }
+
+    fn merge(self, other: Energies) -> Energies {
+        Energies {
+            max_abs: self.max_abs.max(other.max_abs),
+            signal: self.signal + other.signal,
+            error: self.error + other.error,
+        }
+    }
+
+    /// The SNR in dB with [`metrics::snr_db`]'s conventions, or `None` outside the safe range
+    /// (or for non-finite sums).
+    fn snr_db(self) -> Option<f64> {
+        let ok = self.signal.is_finite()
+            && self.error.is_finite()
+            && (self.max_abs == 0.0
+                || (1.0 / SAFE_MAGNITUDE..=SAFE_MAGNITUDE).contains(&self.max_abs));
+        if !ok {
+            return None;
+        }
+        Some(if self.error == 0.0 {
+            f64::INFINITY
+        } else if self.signal == 0.0 {
+            f64::NEG_INFINITY
+        } else {
+            10.0 * (self.signal.log10() - self.error.log10())
+        })
+    }
+}
+
+/// Rows per gather: the coefficient look-ups of a chunk are issued together, so in a
+/// scattered order many cache misses are in flight at once.
+const GATHER: usize = 256;
+
+/// Reference-side work of [`fused_outputs`] over rows `order` (with their `measurements`):
+/// reference rows into `ref_rows`, the reference differences to `reference[order[r] −
+/// offset]`, the measured differences to `image` likewise when given, and the normalised
+/// signals' energies.
+///
+/// D_k is read from `source[k]`, or — `source` = `None` — from `reference[k − offset]` before
+/// that slot is overwritten (each pattern occurs once, and D₀ is passed as `d0`).
+#[allow(clippy::too_many_arguments)]
+fn fused_rows(
+    model: &Model,
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    i0: [f64; 2],
+    capture: Capture,
+    (offset, d0): (usize, f64),
+    source: Option<&[f64]>,
+    ref_rows: &mut [[f64; 2]],
+    mut image: Option<&mut [f64]>,
+    reference: &mut [f64],
+) -> Energies {
+    let mut e = Energies::default();
+    let differential = capture == Capture::Differential;
+    let inv_i0 = [1.0 / i0[0], 1.0 / i0[1]];
+    let mut dks = [0.0f64; GATHER];
+    for ((order, measurements), ref_rows) in order
+        .chunks(GATHER)
+        .zip(measurements.chunks(GATHER))
+        .zip(ref_rows.chunks_mut(GATHER))
+    {
+        let dks = &mut dks[..order.len()];
+        match source {
+            Some(src) => dks
+                .iter_mut()
+                .zip(order)
+                .for_each(|(x, &k)| *x = src[k as usize]),
+            None => dks
+                .iter_mut()
+                .zip(order)
+                .for_each(|(x, &k)| *x = reference[k as usize - offset]),
+        }
+        for (((&k, &[plus, minus]), slot), &dk) in
+            order.iter().zip(measurements).zip(ref_rows).zip(&*dks)
+        {
+            let p = k as usize - offset;
+            let ref_plus = model.mean_current_a(model.walsh_a(d0, dk, false));
+            let (d, d_ref, ref_minus) = if differential {
+                let ref_minus = model.mean_current_a(model.walsh_a(d0, dk, true));
+                (plus - minus, ref_plus - ref_minus, ref_minus)
+            } else {
+                (2.0 * plus - i0[0], 2.0 * ref_plus - i0[1], f64::NAN)
+            };
+            *slot = [ref_plus, ref_minus];
+            if let Some(image) = image.as_deref_mut() {
+                image[p] = d;
+            }
+            reference[p] = d_ref;
+            // y = d/I₀ by a reciprocal: these feed only the signal SNR, where rounding is noise.
+            e.add(d_ref * inv_i0[1], d * inv_i0[0]);
+        }
+    }
+    e
+}
+
+/// Image-side work of [`fused_outputs`] for a scattered order: the measured differences to
+/// `image[order[r]]` (what [`fused_rows`] does when given the image).
+fn scatter_differences(
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    i0: f64,
+    capture: Capture,
+    image: &mut [f64],
+) {
+    for (&k, &[plus, minus]) in order.iter().zip(measurements) {
+        image[k as usize] = match capture {
+            Capture::Differential => plus - minus,
+            Capture::SingleEnded => 2.0 * plus - i0,
+        };
+    }
+}
+
+/// `x / i0 · inv_count` in place for both images (reconstruct_into's last step) and their
+/// energies.
+///
+/// Chunked so that each step is a plain loop over a cache-resident piece: the scaling loops
+/// vectorise (two divisions per pixel were the cost when fused with the accumulation), and the
+/// energies use four partial sums per quantity.
+fn scale_images(
+    image: &mut [f64],
+    reference: &mut [f64],
+    i0: [f64; 2],
+    inv_count: f64,
+) -> Energies {
+    const CHUNK: usize = 2048;
+    let mut lanes = [Energies::default(); 4];
+    for (x, r) in image.chunks_mut(CHUNK).zip(reference.chunks_mut(CHUNK)) {
+        // Divide, not multiply by 1/I₀: bit-identical to onepix-core's reconstruct_into.
+        x.iter_mut().for_each(|v| *v = *v / i0[0] * inv_count);
+        r.iter_mut().for_each(|v| *v = *v / i0[1] * inv_count);
+        let (xc, rc) = (x.chunks_exact(4), r.chunks_exact(4));
+        let (xr, rr) = (xc.remainder(), rc.remainder());
+        for (x4, r4) in xc.zip(rc) {
+            for j in 0..4 {
+                lanes[j].add(r4[j], x4[j]);
+            }
+        }
+        for (&xv, &rv) in xr.iter().zip(rr) {
+            lanes[0].add(rv, xv);
+        }
+    }
+    lanes[0].merge(lanes[1]).merge(lanes[2].merge(lanes[3]))
+}
+
+/// Reference rows, both reconstructions and both SNRs in a few fused passes, on two threads for
+/// large images. Bit-identical images to [`checked_outputs`]; the SNRs differ only in rounding.
+/// `None` when a value is non-finite or of extreme magnitude: [`checked_outputs`] then reports
+/// the error (or copes with the magnitude).
+///
+/// The model's coefficient vectors become the two images (D is read where the reference image
+/// is written), so the outputs cost no fresh N² buffers; the model is spent afterwards. `order`
+/// comes from [`Ordering::indices`], so it is a checked permutation prefix; `natural` says it is
+/// `0..m` (the scatter is then a copy and splits across threads).
+fn fused_outputs(
+    model: &mut Model,
+    n: usize,
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    capture: Capture,
+    natural: bool,
+) -> Option<Outputs> {
+    let count = n * n;
+    let m = measurements.len();
+    if m != order.len() || m == 0 || model.diff.len() != count || model.diff_sq.len() != count {
+        return None;
+    }
+    let row0 = order.iter().position(|&k| k == 0)?;
+    let empty = Loaded::default();
+    let i0 = [
+        measurements[row0][0],
+        model.mean_current_a(model.sums(0, &empty).0),
+    ];
+    if !i0.iter().all(|v| v.is_finite() && *v != 0.0) {
+        return None;
+    }
+    let threads = if count >= 1 << 16 && model.threads > 1 {
+        2
+    } else {
+        1
+    };
+    let d0 = model.diff[0];
+    // Zeroed allocations are lazily mapped zero pages: no cost beyond the first write.
+    let mut reference_measurements = vec![[0.0; 2]; m];
+    crate::mem::advise_huge_pages(&mut reference_measurements);
+    // In place unless a subsampled plan in another order leaves coefficients the order's prefix
+    // does not name (they would need zeroing).
+    let in_place = natural || m == count;
+    let (mut image, mut reference, source) = if in_place {
+        (
+            std::mem::take(&mut model.diff_sq),
+            std::mem::take(&mut model.diff),
+            None,
+        )
+    } else {
+        (
+            vec![0.0; count],
+            vec![0.0; count],
+            Some(std::mem::take(&mut model.diff)),
+        )
+    };
+    let model = &*model;
+    let signal = if natural && threads == 2 {
+        let h = m / 2;
+        let (rr_a, rr_b) = reference_measurements.split_at_mut(h);
+        let (im_a, im_b) = image[..m].split_at_mut(h);
+        let (rf_a, rf_b) = reference[..m].split_at_mut(h);
+        std::thread::scope(|s| {
+            let b = s.spawn(|| {
+                let rows = (&order[h..], &measurements[h..]);
+                let (rr, im, rf) = (rr_b, Some(im_b), rf_b);
+                fused_rows(
+                    model,
+                    rows.0,
+                    rows.1,
+                    i0,
+                    capture,
+                    (h, d0),
+                    None,
+                    rr,
+                    im,
+                    rf,
+                )
+            });
+            let (o, ms) = (&order[..h], &measurements[..h]);
+            let (rr, im, rf) = (rr_a, Some(im_a), rf_a);
+            let a = fused_rows(model, o, ms, i0, capture, (0, d0), None, rr, im, rf);
+            Some(a.merge(b.join().unwrap_or_else(|p| std::panic::resume_unwind(p))))
+        })?
+    } else if threads == 2 {
+        // A scattered order cannot be split by rows: one thread scatters the measured
+        // differences while the other does the reference side.
+        let image = &mut image;
+        std::thread::scope(|s| {
+            s.spawn(|| scatter_differences(order, measurements, i0[0], capture, image));
+            fused_rows(
+                model,
+                order,
+                measurements,
+                i0,
+                capture,
+                (0, d0),
+                source.as_deref(),
+                &mut reference_measurements,
+                None,
+                &mut reference,
+            )
+        })
+    } else {
+        fused_rows(
+            model,
+            order,
+            measurements,
+            i0,
+            capture,
+            (0, d0),
+            source.as_deref(),
+            &mut reference_measurements,
+            Some(&mut image),
+            &mut reference,
+        )
+    };
+    drop(source);
+    if natural {
+        // The unmeasured coefficients of a natural prefix: zero-filled reconstruction.
+        image[m..].fill(0.0);
+        reference[m..].fill(0.0);
+    }
+    let signal_snr_db = signal.snr_db()?;
+    if threads == 2 {
+        let (a, b) = std::thread::scope(|s| {
+            let b = s.spawn(|| onepix_fwht::fwht(&mut reference));
+            (
+                onepix_fwht::fwht(&mut image),
+                b.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+            )
+        });
+        a.ok()?;
+        b.ok()?;
+    } else {
+        onepix_fwht::fwht(&mut image).ok()?;
+        onepix_fwht::fwht(&mut reference).ok()?;
+    }
+    let inv_count = 1.0 / count as f64;
+    let energies = if threads == 2 {
+        let h = count / 2;
+        let (im_a, im_b) = image.split_at_mut(h);
+        let (rf_a, rf_b) = reference.split_at_mut(h);
+        std::thread::scope(|s| {
+            let b = s.spawn(|| scale_images(im_b, rf_b, i0, inv_count));
+            let a = scale_images(im_a, rf_a, i0, inv_count);
+            Some(a.merge(b.join().unwrap_or_else(|p| std::panic::resume_unwind(p))))
+        })?
+    } else {
+        scale_images(&mut image, &mut reference, i0, inv_count)
+    };
+    let snr_db = energies
+        .snr_db()
+        .unwrap_or_else(|| metrics::snr_db(&reference, &image));
+    Some(Outputs {
+        reference_measurements,
+        image,
+        reference,
+        snr_db,
+        signal_snr_db,
     })
 }
 
@@ -273,6 +760,50 @@ mod tests {
         rows.iter()
             .map(|r| [r[0].to_bits(), r[1].to_bits()])
             .collect()
+    }
+
+    #[test]
+    fn fused_outputs_match_the_checked_path() {
+        let cases = [
+            (256, Ordering::Natural, 1.0, Capture::Differential),
+            (256, Ordering::Natural, 0.3, Capture::SingleEnded),
+            (64, Ordering::Sequency, 0.4, Capture::Differential),
+            (64, Ordering::CakeCutting, 1.0, Capture::SingleEnded),
+            // From 256² on, a scattered order runs its two sides on two threads.
+            (256, Ordering::Sequency, 1.0, Capture::Differential),
+            (256, Ordering::CakeCutting, 0.5, Capture::SingleEnded),
+        ];
+        for (n, ordering, ratio, capture) in cases {
+            let c = config(Scene::phantom("logo", n).unwrap());
+            let p = SimulationPlan {
+                size: n,
+                ordering: ordering.clone(),
+                ratio,
+                capture,
+                averages: 1,
+            };
+            let r = simulate(&c, &p).unwrap();
+            let model = Model::new(&c, None).unwrap();
+            let checked = checked_outputs(&model, n, &r.order, &r.measurements, capture).unwrap();
+            let label = format!("{n} {} {ratio} {capture:?}", ordering.name());
+            assert_eq!(
+                bits(&r.reference_measurements),
+                bits(&checked.reference_measurements),
+                "{label}"
+            );
+            let img_bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(img_bits(&r.image), img_bits(&checked.image), "{label}");
+            assert_eq!(
+                img_bits(&r.reference),
+                img_bits(&checked.reference),
+                "{label}"
+            );
+            assert!((r.snr_db - checked.snr_db).abs() < 1e-9, "{label}");
+            assert!(
+                (r.signal_snr_db - checked.signal_snr_db).abs() < 1e-9,
+                "{label}"
+            );
+        }
     }
 
     #[test]
