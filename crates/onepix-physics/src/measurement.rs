@@ -191,7 +191,7 @@ mod tests {
 
     #[test]
     fn det36a_snr_versus_temperature_table() {
-        // docs/physics-model-notes.md, computed independently (Python, same equations)
+        // docs/physics.md, computed independently (Python, same equations)
         let d = det("det36a");
         let expected = [
             (42.49e-6, [62.0172, 62.0171, 62.0164, 62.0130, 61.9992]),
@@ -295,7 +295,7 @@ mod tests {
             low > 1.0 && low > 20.0 * high,
             "0.21 µW: {low} dB vs {high} dB"
         );
-        // the numbers reported in docs/physics-model-notes.md
+        // the numbers reported in docs/physics.md
         assert!((high - 0.01808).abs() < 1e-4, "{high}");
         assert!((low - 2.655).abs() < 1e-2, "{low}");
         // Figure 6b: DET10C at 1600 nm, same trend (its dark current rises less, ×196 vs ×1442)
