@@ -713,12 +713,8 @@ impl RunHandle {
     }
 }
 
-/// Now as (RFC 3339 `YYYY-MM-DDTHH:MM:SS.mmmZ`, id prefix `YYYYMMDDtHHMMSSz`).
-pub(crate) fn utc_now() -> (String, String) {
-    let d = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap_or_default();
-    let secs = d.as_secs();
+/// UTC calendar fields (year, month, day, hour, minute, second) of a Unix time.
+fn civil_utc(secs: u64) -> (i64, i64, i64, u64, u64, u64) {
     let (days, rem) = (secs / 86_400, secs % 86_400);
     let (h, m, s) = (rem / 3600, rem / 60 % 60, rem % 60);
     // Howard Hinnant's civil-from-days, for days since 1970-01-01.
@@ -731,11 +727,28 @@ pub(crate) fn utc_now() -> (String, String) {
     let day = doy - (153 * mp + 2) / 5 + 1;
     let month = if mp < 10 { mp + 3 } else { mp - 9 };
     let year = yoe + era * 400 + i64::from(month <= 2);
+    (year, month, day, h, m, s)
+}
+
+/// A Unix time as RFC 3339 UTC with milliseconds (`YYYY-MM-DDTHH:MM:SS.mmmZ`, as in `run.json`).
+pub fn rfc3339_utc(secs: u64, millis: u32) -> String {
+    let (year, month, day, h, m, s) = civil_utc(secs);
+    format!("{year:04}-{month:02}-{day:02}T{h:02}:{m:02}:{s:02}.{millis:03}Z")
+}
+
+/// Now in UTC as RFC 3339 with milliseconds.
+pub fn utc_now_rfc3339() -> String {
+    utc_now().0
+}
+
+/// Now as (RFC 3339 `YYYY-MM-DDTHH:MM:SS.mmmZ`, id prefix `YYYYMMDDtHHMMSSz`).
+pub(crate) fn utc_now() -> (String, String) {
+    let d = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default();
+    let (year, month, day, h, m, s) = civil_utc(d.as_secs());
     (
-        format!(
-            "{year:04}-{month:02}-{day:02}T{h:02}:{m:02}:{s:02}.{:03}Z",
-            d.subsec_millis()
-        ),
+        rfc3339_utc(d.as_secs(), d.subsec_millis()),
         format!("{year:04}{month:02}{day:02}t{h:02}{m:02}{s:02}z"),
     )
 }

@@ -67,7 +67,12 @@ pub trait Detector: Send {
     /// `Timeout` if no sample arrived within `timeout` while triggers are still outstanding.
     /// Samples come in the order the detector took them; a dropped trigger shows as a gap in
     /// `sequence`, never as a shifted value.
-    fn read(&mut self, out: &mut Vec<Sample>, max: usize, timeout: Duration) -> Result<usize, DeviceError>;
+    fn read(
+        &mut self,
+        out: &mut Vec<Sample>,
+        max: usize,
+        timeout: Duration,
+    ) -> Result<usize, DeviceError>;
 
     /// Stop counting triggers and discard anything not yet read. Idempotent.
     fn disarm(&mut self) -> Result<(), DeviceError>;

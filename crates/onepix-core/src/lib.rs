@@ -18,6 +18,8 @@ pub mod reconstruct;
 
 pub use detector::{Detector, DetectorInfo, Sample, SampleUnit};
 pub use error::{DeviceError, DeviceErrorKind};
-pub use modulator::{Modulator, ModulatorInfo, PatternBatch, Placement, SequenceTiming, TriggerMode};
+pub use modulator::{
+    Modulator, ModulatorInfo, PatternBatch, Placement, SequenceTiming, TriggerMode,
+};
 pub use ordering::Ordering;
 pub use pattern::{BitMask, Pattern, Polarity};

@@ -120,7 +120,11 @@ impl BitMask {
                 low_pattern |= 1 << b;
             }
         }
-        let valid = if n * n < 64 { (1u64 << (n * n)) - 1 } else { u64::MAX };
+        let valid = if n * n < 64 {
+            (1u64 << (n * n)) - 1
+        } else {
+            u64::MAX
+        };
         for (w, word) in mask.words.iter_mut().enumerate() {
             let high_even = ((k & !63) & (w << 6)).count_ones().is_multiple_of(2);
             let even = if high_even { low_pattern } else { !low_pattern };
@@ -224,8 +228,18 @@ mod tests {
 
     #[test]
     fn check_rejects_out_of_range() {
-        assert!(Pattern::Walsh { index: 16, polarity: Polarity::Positive }.check(4).is_err());
-        assert!(Pattern::Walsh { index: 15, polarity: Polarity::Negative }.check(4).is_ok());
+        assert!(Pattern::Walsh {
+            index: 16,
+            polarity: Polarity::Positive
+        }
+        .check(4)
+        .is_err());
+        assert!(Pattern::Walsh {
+            index: 15,
+            polarity: Polarity::Negative
+        }
+        .check(4)
+        .is_ok());
         assert!(Pattern::Mask(Arc::new(BitMask::zeros(8))).check(4).is_err());
     }
 
@@ -234,7 +248,10 @@ mod tests {
         let n = 16;
         let values: Vec<f64> = (0..n * n).map(|p| p as f64).collect();
         let m = BitMask::walsh(n, 3, Polarity::Positive);
-        let expected: f64 = (0..n * n).filter(|&p| walsh_sign(3, p) == 1).map(|p| p as f64).sum();
+        let expected: f64 = (0..n * n)
+            .filter(|&p| walsh_sign(3, p) == 1)
+            .map(|p| p as f64)
+            .sum();
         assert_eq!(m.dot(&values), expected);
     }
 }

@@ -10,26 +10,7 @@ use utoipa::ToSchema;
 
 /// Now in UTC as RFC 3339 with milliseconds (`YYYY-MM-DDTHH:MM:SS.mmmZ`, as in `run.json`).
 pub fn utc_now_rfc3339() -> String {
-    let d = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap_or_default();
-    rfc3339(d.as_secs(), d.subsec_millis())
-}
-
-fn rfc3339(secs: u64, millis: u32) -> String {
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    let (h, m, s) = (rem / 3600, rem / 60 % 60, rem % 60);
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!("{year:04}-{month:02}-{day:02}T{h:02}:{m:02}:{s:02}.{millis:03}Z")
+    onepix_acquire::store::utc_now_rfc3339()
 }
 
 /// The prefix of every versioned route.
@@ -388,12 +369,19 @@ pub struct BenchDoc {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-
     #[test]
     fn timestamps_are_rfc3339_utc() {
-        assert_eq!(rfc3339(0, 0), "1970-01-01T00:00:00.000Z");
-        assert_eq!(rfc3339(951_782_400, 5), "2000-02-29T00:00:00.005Z");
-        assert_eq!(rfc3339(1_798_761_599, 999), "2026-12-31T23:59:59.999Z");
+        assert_eq!(
+            onepix_acquire::store::rfc3339_utc(0, 0),
+            "1970-01-01T00:00:00.000Z"
+        );
+        assert_eq!(
+            onepix_acquire::store::rfc3339_utc(951_782_400, 5),
+            "2000-02-29T00:00:00.005Z"
+        );
+        assert_eq!(
+            onepix_acquire::store::rfc3339_utc(1_798_761_599, 999),
+            "2026-12-31T23:59:59.999Z"
+        );
     }
 }

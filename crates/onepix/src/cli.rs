@@ -19,6 +19,10 @@ pub enum Command {
     Acquire(AcquireArgs),
     /// Reconstruct an image from measured (I⁺, I⁻) pairs.
     Reconstruct(ReconstructArgs),
+    /// List attached DLP controllers and DAQ ports.
+    Devices(DevicesArgs),
+    /// Run the acquisition daemon (REST API, live events).
+    Serve(ServeArgs),
     /// Run a whole simulated acquisition on the physics-accurate bench.
     Simulate(SimulateArgs),
     /// Single-measurement photodiode figures: currents, noise terms, SNR.
@@ -26,6 +30,19 @@ pub enum Command {
     /// Measure how fast this machine runs onepix's kernels.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Sweep one parameter and compare the model's and the simulator's SNR.
+    Sweep(crate::commands::sweep::SweepArgs),
+    /// Regenerate the paper's studies and a report.
+    Paper(crate::commands::paper::PaperArgs),
+    /// Measure the speed–accuracy trade-offs on this machine.
+    Tradeoff(crate::commands::tradeoff::TradeoffArgs),
+    /// The cheapest plan that reaches a target image SNR.
+    Plan(crate::commands::plan::PlanArgs),
+    /// Compare reconstruction methods × orderings × sampling ratios.
+    Compare(crate::commands::compare::CompareArgs),
+    /// Orderings learned from data.
+    #[command(subcommand)]
+    Order(crate::commands::order::OrderCommand),
 }
 
 /// `onepix acquire`.
@@ -39,6 +56,27 @@ pub struct AcquireArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Print the final run record as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `onepix serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Configuration (devices, bench, plan defaults, data directory, token); default: the
+    /// simulated bench.
+    #[arg(long, value_name = "FILE.toml")]
+    pub config: Option<PathBuf>,
+    /// Listen address (default: the config's, else 127.0.0.1:7878). Any non-loopback address
+    /// needs a bearer token.
+    #[arg(long, value_name = "ADDR")]
+    pub bind: Option<String>,
+}
+
+/// `onepix devices`.
+#[derive(Debug, Args)]
+pub struct DevicesArgs {
+    /// Print JSON.
     #[arg(long)]
     pub json: bool,
 }
@@ -59,6 +97,10 @@ pub struct ReconstructArgs {
     /// Rows are single-ended (H⁺ only; the I⁻ column is ignored).
     #[arg(long)]
     pub single_ended: bool,
+    /// Reconstruction method: fwht (zero-filled inverse transform), tikhonov (denoised
+    /// completion), tv (total-variation regularised, for subsampled plans).
+    #[arg(long, default_value = "fwht", value_name = "fwht|tikhonov|tv")]
+    pub reconstruction: String,
     /// Output directory (image.npy, image.tiff, image.png).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -167,6 +209,9 @@ pub struct SimulateArgs {
     /// Samples averaged per pattern.
     #[arg(long, default_value_t = 1, value_name = "A")]
     pub averages: u32,
+    /// Reconstruction method: fwht, tikhonov or tv (noise-aware, from the detector model).
+    #[arg(long, default_value = "fwht", value_name = "fwht|tikhonov|tv")]
+    pub reconstruction: String,
     /// Fidelity level.
     #[arg(long, value_enum, default_value_t = FidelityArg::Fast)]
     pub fidelity: FidelityArg,

@@ -2,7 +2,8 @@
 //! JSON), shared so that a simulated run's files and a stored run's files are the same formats.
 
 pub use onepix_acquire::files::{
-    write_image_npy, write_image_set, write_json, write_measurements_npy,
+    write_image_npy, write_image_png, write_image_set, write_image_tiff, write_json,
+    write_measurements_npy,
 };
 
 use anyhow::{Context, Result};

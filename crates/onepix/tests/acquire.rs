@@ -165,3 +165,97 @@ fn kill_9_mid_run_leaves_an_interrupted_run_with_its_raw_samples() {
     assert!(!frame.complete);
     assert!(frame.rows.len() >= 3 * 64);
 }
+
+#[test]
+fn the_emulated_kit_config_runs_the_real_drivers_end_to_end() {
+    let data = tempfile::tempdir().unwrap();
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/emulated-kit.toml"
+    );
+    let out = onepix()
+        .args(["acquire", "--config", config, "--out"])
+        .arg(data.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("DLPC900 driver"));
+    let record = run_json(&only_run(data.path()));
+    assert_eq!(record["state"], "completed");
+    assert_eq!(record["counts"]["patterns_done"], 2048);
+    assert!(record["modulator"]["model"]
+        .as_str()
+        .unwrap()
+        .contains("DLPC900"));
+}
+
+#[test]
+fn devices_lists_without_failing_on_a_machine_without_hardware() {
+    let out = onepix().args(["devices", "--json"]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["dlp_controllers"].is_array() && v["daq_ports"].is_array());
+}
+
+#[test]
+fn ctrl_c_stops_at_a_batch_boundary_and_keeps_a_valid_partial_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("runs");
+    let config = dir.path().join("slow.toml");
+    std::fs::write(
+        &config,
+        "[plan]\nsize = 32\nexposure_s = 0.001\n[bench]\nreal_time = true\npattern_memory = 128\n",
+    )
+    .unwrap();
+    let child = onepix()
+        .args(["acquire", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&data)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while !data.is_dir() || std::fs::read_dir(&data).unwrap().next().is_none() {
+        assert!(started.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = only_run(&data);
+    let record = run_json(&run);
+    assert_eq!(record["state"], "completed");
+    assert_eq!(
+        record["end_reason"]["kind"]
+            .as_str()
+            .or(record["end_reason"].as_str()),
+        Some("stopped"),
+        "{}",
+        record["end_reason"]
+    );
+    let done = record["counts"]["patterns_done"].as_u64().unwrap();
+    assert!(
+        done > 0 && done < 2048 && done.is_multiple_of(128),
+        "{done} patterns: whole batches only"
+    );
+    assert!(run.join("image.npy").is_file() && run.join("measurements.npy").is_file());
+}

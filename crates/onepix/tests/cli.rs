@@ -335,3 +335,54 @@ fn bench_fwht_json() {
     assert_eq!(v["threads"], 2);
     assert_input_error(&onepix(&["bench", "fwht", "--log2", "40"]), "--log2");
 }
+
+#[test]
+fn serve_refuses_a_public_bind_without_a_token() {
+    let out = Command::new(env!("CARGO_BIN_EXE_onepix"))
+        .args(["serve", "--bind", "0.0.0.0:0"])
+        .env_remove("ONEPIX_TOKEN")
+        .output()
+        .unwrap();
+    assert_input_error(&out, "token");
+}
+
+#[test]
+fn simulate_and_reconstruct_with_a_compressive_method() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = simulate(
+        dir.path(),
+        &[
+            "--size",
+            "32",
+            "--ratio",
+            "0.1",
+            "--reconstruction",
+            "tv",
+            "--json",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(run["inputs"]["reconstruction"], "tv");
+    assert_eq!(run["reconstruction"]["method"], "tv");
+    assert!(run["reconstruction"]["iterations"].as_u64().unwrap() > 0);
+    assert!(run["snr_db"].as_f64().unwrap().is_finite());
+    let measurements = dir.path().join("measurements.npy");
+    let rec = tempfile::tempdir().unwrap();
+    let out = onepix(&[
+        "reconstruct",
+        "--measurements",
+        measurements.to_str().unwrap(),
+        "--size",
+        "32",
+        "--reconstruction",
+        "tikhonov",
+        "--out",
+        rec.path().to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_input_error(
+        &simulate(dir.path(), &["--reconstruction", "magic"]),
+        "--reconstruction",
+    );
+}

@@ -50,6 +50,8 @@ pub fn run(args: &AcquireArgs) -> Result<(), CliError> {
         .validate(&devices.modulator.describe(), &devices.detector.describe())
         .map_err(|e| input(format!("plan: {e}")))?;
     let total = validated.pattern_count();
+    // Emulated devices behind the drivers must outlive the run.
+    let _keep_alive = devices.keep_alive;
     let controller = Engine::start(
         &store,
         validated,
@@ -78,15 +80,12 @@ pub fn run(args: &AcquireArgs) -> Result<(), CliError> {
     let bar = progress_bar(total);
     let mut asked = 0;
     while !controller.is_finished() {
-        match events.recv_timeout(Duration::from_millis(50)) {
-            Ok(Event::Progress(p)) => {
-                bar.set_position(p.patterns_done);
-                bar.set_message(format!(
-                    "{:.0} patterns/s, {} retried",
-                    p.rate_hz, p.retried
-                ));
-            }
-            Ok(_) | Err(_) => {}
+        if let Ok(Event::Progress(p)) = events.recv_timeout(Duration::from_millis(50)) {
+            bar.set_position(p.patterns_done);
+            bar.set_message(format!(
+                "{:.0} patterns/s, {} retried",
+                p.rate_hz, p.retried
+            ));
         }
         let seen = interrupts.load(Ordering::SeqCst);
         if seen > asked {

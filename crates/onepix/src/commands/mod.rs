@@ -2,9 +2,17 @@
 
 mod acquire;
 mod bench;
+pub mod compare;
+mod devices;
 mod model;
+pub mod order;
+pub mod paper;
+pub mod plan;
 mod reconstruct;
+mod serve;
 mod simulate;
+pub mod sweep;
+pub mod tradeoff;
 
 use crate::cli::{BenchCommand, Cli, Command};
 use crate::error::CliError;
@@ -14,9 +22,17 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Acquire(args) => acquire::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),
+        Command::Devices(args) => devices::run(&args),
+        Command::Serve(args) => serve::run(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Model(args) => model::run(&args),
         Command::Bench(BenchCommand::Fwht(args)) => bench::fwht(&args),
+        Command::Sweep(args) => sweep::run(&args),
+        Command::Paper(args) => paper::run(&args),
+        Command::Tradeoff(args) => tradeoff::run(&args),
+        Command::Plan(args) => plan::run(&args),
+        Command::Compare(args) => compare::run(&args),
+        Command::Order(command) => order::run(&command),
     }
 }
 

@@ -4,6 +4,17 @@ use crate::cli::ReconstructArgs;
 use crate::error::{input, CliError};
 use crate::{input as read, output};
 use onepix_core::reconstruct::{reconstruct, Capture};
+use onepix_cs::{Budget, Method};
+
+/// Parse `--reconstruction` (exit 2 naming the flag and the allowed names).
+pub fn parse_method(name: &str) -> Result<Method, CliError> {
+    name.parse::<Method>().map_err(|_| {
+        input(format!(
+            "--reconstruction {name:?} is not a method: allowed {}",
+            Method::NAMES.join(", ")
+        ))
+    })
+}
 
 /// Run the verb.
 pub fn run(args: &ReconstructArgs) -> Result<(), CliError> {
@@ -25,7 +36,14 @@ pub fn run(args: &ReconstructArgs) -> Result<(), CliError> {
     } else {
         Capture::Differential
     };
-    let image = reconstruct(n, &order, &rows, capture).map_err(input)?;
+    let method = parse_method(&args.reconstruction)?;
+    let image = if method == Method::Fwht {
+        reconstruct(n, &order, &rows, capture).map_err(input)?
+    } else {
+        onepix_cs::reconstruct(&method, n, &order, &rows, capture, None, &Budget::default())
+            .map_err(input)?
+            .image
+    };
     output::ensure_dir(&args.out)?;
     output::write_image_set(&args.out, n, &image)?;
     println!(

@@ -5,6 +5,7 @@ use crate::cli::{FidelityArg, SimulateArgs};
 use crate::error::{input, CliError};
 use crate::{input as read, output};
 use onepix_core::reconstruct::Capture;
+use onepix_cs::{Budget, Method, NoiseModel};
 use onepix_rig::{bench_config, BenchSettings};
 use onepix_sim::{simulate, Extras, Fidelity, SimulationPlan};
 use std::path::Path;
@@ -71,12 +72,68 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         capture,
         averages: args.averages,
     };
-    let result = simulate(&config, &plan).map_err(input)?;
+    let method = super::reconstruct::parse_method(&args.reconstruction)?;
+    let mut result = simulate(&config, &plan).map_err(input)?;
+    let cs_report = if method == Method::Fwht {
+        serde_json::json!({"method": "fwht"})
+    } else {
+        // The same method on the noisy and on the noiseless rows, so the SNR measures noise, not
+        // the method's own fill-in of unmeasured patterns.
+        let noise = NoiseModel::detector(&config.detector, config.temperature_k);
+        let budget = Budget::default();
+        let noisy = onepix_cs::reconstruct(
+            &method,
+            n,
+            &result.order,
+            &result.measurements,
+            capture,
+            Some(&noise),
+            &budget,
+        )
+        .map_err(input)?;
+        let clean = onepix_cs::reconstruct(
+            &method,
+            n,
+            &result.order,
+            &result.reference_measurements,
+            capture,
+            None,
+            &budget,
+        )
+        .map_err(input)?;
+        result.snr_db = onepix_core::metrics::snr_db(&clean.image, &noisy.image);
+        result.image = noisy.image.clone();
+        result.reference = clean.image;
+        serde_json::to_value(&noisy)
+            .map(|mut v| {
+                if let Some(o) = v.as_object_mut() {
+                    o.remove("image");
+                }
+                v
+            })
+            .map_err(|e| CliError::Runtime(e.into()))?
+    };
 
     output::ensure_dir(&args.out)?;
-    output::write_image_set(&args.out, n, &result.image)?;
-    output::write_image_npy(&args.out.join("reference.npy"), n, &result.reference)?;
-    output::write_measurements_npy(&args.out.join("measurements.npy"), &result.measurements)?;
+    // Each file is fsynced before its rename; writing them side by side overlaps those waits.
+    let out = &args.out;
+    let (image, reference, rows) = (&result.image, &result.reference, &result.measurements);
+    std::thread::scope(|scope| -> Result<(), CliError> {
+        let writers = [
+            scope.spawn(move || output::write_image_npy(&out.join("image.npy"), n, image)),
+            scope.spawn(move || output::write_image_tiff(&out.join("image.tiff"), n, image)),
+            scope.spawn(move || output::write_image_png(&out.join("image.png"), n, image)),
+            scope.spawn(move || output::write_image_npy(&out.join("reference.npy"), n, reference)),
+            scope
+                .spawn(move || output::write_measurements_npy(&out.join("measurements.npy"), rows)),
+        ];
+        for writer in writers {
+            writer
+                .join()
+                .map_err(|_| CliError::Runtime(anyhow::anyhow!("a file writer panicked")))??;
+        }
+        Ok(())
+    })?;
     let run = serde_json::json!({
         "onepix_version": env!("CARGO_PKG_VERSION"),
         "kind": "simulated",
@@ -91,6 +148,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             "ratio": args.ratio,
             "differential": !args.single_ended,
             "averages": args.averages,
+            "reconstruction": method.name(),
             "fidelity": result.fidelity_requested,
             "seed": args.seed,
             "extras": config.extras,
@@ -99,6 +157,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         "fidelity": result.fidelity,
         "patterns": result.order.len(),
         "patterns_projected": result.patterns_projected,
+        "reconstruction": cs_report,
         "snr_db": db_json(result.snr_db),
         "signal_snr_db": db_json(result.signal_snr_db),
         "simulation_elapsed_s": result.elapsed_s,

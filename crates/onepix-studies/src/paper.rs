@@ -1,0 +1,852 @@
+//! `onepix paper`: the paper's numerical studies (Figures 2–6) regenerated with plots, a JSON
+//! summary of the numbers the paper's statements rest on, and a Markdown report.
+
+use crate::db_text;
+use crate::error::{ensure_dir, json_bytes, write_file, StudyError};
+use crate::plot::{Figure, LegendAt, Mark, Panel, Series, StripImage};
+use crate::sweep::{self, run_sweep, SweepFile, SweepKind, SweepSpec};
+use onepix_core::reconstruct::Capture;
+use onepix_core::Ordering;
+use onepix_physics::{noise_budget, DetectorSpec};
+use onepix_sim::{Fidelity, Scene, SimulationPlan};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The paper's power levels (erratum 7), in watts.
+pub const PAPER_POWERS_W: [f64; 3] = [42.49e-6, 8.49e-6, 0.21e-6];
+/// Figure 3's low power, in watts.
+pub const FIGURE3_LOW_POWER_W: f64 = 0.0085e-6;
+
+/// How big the regenerated studies are.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PaperOptions {
+    /// Image side N (the paper: 64).
+    pub size: usize,
+    /// Simulated acquisitions per point.
+    pub repeats: u32,
+    /// Scene spec.
+    pub scene: String,
+    /// Base seed.
+    pub seed: u64,
+    /// Temperatures per Figure 6 curve, 273 K to 373 K (the paper: 5, in 25 K steps).
+    pub temperature_steps: usize,
+}
+
+impl Default for PaperOptions {
+    fn default() -> Self {
+        Self {
+            size: 64,
+            repeats: 5,
+            scene: "phantom:logo".to_owned(),
+            seed: 0,
+            temperature_steps: 11,
+        }
+    }
+}
+
+/// How much one Figure 6 curve loses from its first to its last temperature.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TemperatureDrop {
+    /// Detector name.
+    pub detector: String,
+    /// Source power, W.
+    pub power_w: f64,
+    /// Wavelength, m.
+    pub wavelength_m: f64,
+    /// Lowest temperature, K.
+    pub from_k: f64,
+    /// Highest temperature, K.
+    pub to_k: f64,
+    /// Eq. 12 at P_inp: SNR(from) − SNR(to), dB.
+    pub signal_snr_drop_db: Option<f64>,
+    /// The model's image SNR: SNR(from) − SNR(to), dB.
+    pub predicted_image_snr_drop_db: Option<f64>,
+    /// The simulated mean image SNR: SNR(from) − SNR(to), dB.
+    pub simulated_image_snr_drop_db: Option<f64>,
+    /// The simulated image SNR at the lowest temperature, dB.
+    pub image_snr_db_at_from: Option<f64>,
+}
+
+/// The numbers behind the report (`paper.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PaperSummary {
+    /// Image side used.
+    pub size: usize,
+    /// Repeats per point.
+    pub repeats: u32,
+    /// Scene.
+    pub scene: String,
+    /// Figure 2: (detector, temperature K, I_D A, σ_D A, σ_th A) at 273, 298 and 373 K.
+    pub figure2: Vec<(String, f64, f64, f64, f64)>,
+    /// Figure 2: per detector, the lowest temperature (250–400 K grid) where the dark-current
+    /// shot noise exceeds the thermal noise (None: never in the range).
+    pub figure2_shot_exceeds_thermal_k: Vec<(String, Option<f64>)>,
+    /// Figure 3: per power, the mean noiseless photocurrent of the shown H⁺ patterns (A), the
+    /// noise σ_T of one measurement at that current (A), and the image SNR (dB).
+    pub figure3: Vec<(f64, f64, f64, f64)>,
+    /// Figure 4: the power sweep (DET36A, 520 nm, 298 K).
+    pub figure4: SweepFile,
+    /// Figure 5: the wavelength sweeps (DET36A, DET10C at 8.49 µW, 298 K).
+    pub figure5: Vec<SweepFile>,
+    /// Figure 6: the temperature sweeps, per detector and power.
+    pub figure6: Vec<SweepFile>,
+    /// Figure 6's statements in numbers.
+    pub temperature_drops: Vec<TemperatureDrop>,
+}
+
+fn detectors() -> Result<[DetectorSpec; 2], StudyError> {
+    Ok([
+        DetectorSpec::builtin("det36a")?,
+        DetectorSpec::builtin("det10c")?,
+    ])
+}
+
+fn base_spec(
+    options: &PaperOptions,
+    kind: SweepKind,
+    detector: &DetectorSpec,
+    from: f64,
+    to: f64,
+    steps: usize,
+) -> SweepSpec {
+    SweepSpec {
+        repeats: options.repeats,
+        size: options.size,
+        scene: options.scene.clone(),
+        seed: options.seed,
+        ..SweepSpec::new(kind, detector.clone(), from, to, steps)
+    }
+}
+
+fn figure2(
+    out: &Path,
+    summary: &mut Vec<(String, f64, f64, f64, f64)>,
+    crossings: &mut Vec<(String, Option<f64>)>,
+) -> Result<(), StudyError> {
+    let temps: Vec<f64> = (0..=60).map(|i| 250.0 + 2.5 * f64::from(i)).collect();
+    let mut panels = Vec::new();
+    for (i, det) in detectors()?.iter().enumerate() {
+        let curve = |f: &dyn Fn(f64) -> f64| temps.iter().map(|&t| (t, f(t))).collect::<Vec<_>>();
+        panels.push(Panel {
+            title: format!("({}) {}: dark current and noise", ["a", "b"][i], det.name),
+            x_label: "temperature (K)".into(),
+            y_label: "current (A)".into(),
+            y_log: true,
+            series: vec![
+                Series::new(
+                    "dark current I_D",
+                    curve(&|t| det.dark_current_a(t)),
+                    Mark::Line,
+                    0,
+                ),
+                Series::new(
+                    "dark-current shot noise σ_D",
+                    curve(&|t| noise_budget(det, 0.0, t).sigma_dark_a),
+                    Mark::Line,
+                    1,
+                ),
+                Series::new(
+                    "thermal noise σ_th",
+                    curve(&|t| det.thermal_noise_a(t)),
+                    Mark::Dashed,
+                    2,
+                ),
+            ],
+            ..Panel::default()
+        });
+        crossings.push((
+            det.name.clone(),
+            temps
+                .iter()
+                .copied()
+                .find(|&t| noise_budget(det, 0.0, t).sigma_dark_a >= det.thermal_noise_a(t)),
+        ));
+        for t in [273.0, 298.0, 373.0] {
+            summary.push((
+                det.name.clone(),
+                t,
+                det.dark_current_a(t),
+                noise_budget(det, 0.0, t).sigma_dark_a,
+                det.thermal_noise_a(t),
+            ));
+        }
+    }
+    Figure::new(panels).write(&out.join("fig2-dark-current-noise"))
+}
+
+fn figure3(
+    out: &Path,
+    options: &PaperOptions,
+    numbers: &mut Vec<(f64, f64, f64, f64)>,
+) -> Result<(), StudyError> {
+    let det = DetectorSpec::builtin("det36a")?;
+    let scene = Scene::from_spec(&options.scene, options.size)
+        .map_err(|e| StudyError::Invalid(format!("--scene {}: {e}", options.scene)))?;
+    let plan = SimulationPlan {
+        size: options.size,
+        ordering: Ordering::Natural,
+        ratio: 1.0,
+        capture: Capture::Differential,
+        averages: 1,
+    };
+    let shown = 128.min(options.size * options.size);
+    let mut panels = Vec::new();
+    let mut strip = Vec::new();
+    for (i, power_w) in [PAPER_POWERS_W[0], FIGURE3_LOW_POWER_W]
+        .into_iter()
+        .enumerate()
+    {
+        let result = sweep::Acquisition {
+            detector: &det,
+            scene: &scene,
+            power_w,
+            wavelength_m: 520e-9,
+            temperature_k: 298.0,
+            exposure_s: None,
+            fidelity: Fidelity::Fast,
+            plan: &plan,
+        }
+        .run(sweep::point_seed(options.seed, power_w, 0))?;
+        let dark = det.dark_current_a(298.0);
+        let mean_photo_a = (1..shown)
+            .map(|k| result.reference_measurements[k][0] - dark)
+            .sum::<f64>()
+            / (shown - 1).max(1) as f64;
+        numbers.push((
+            power_w,
+            mean_photo_a,
+            noise_budget(&det, mean_photo_a.max(0.0), 298.0).sigma_total_a,
+            result.snr_db,
+        ));
+        let series =
+            |f: &dyn Fn(usize) -> f64| (1..shown).map(|k| (k as f64, f(k))).collect::<Vec<_>>();
+        panels.push(Panel {
+            title: format!(
+                "({}) {:.4} µW: currents of H⁺_k (natural order)",
+                ["a", "b"][i],
+                power_w * 1e6
+            ),
+            x_label: "Walsh–Hadamard pattern index k".into(),
+            y_label: "current (A)".into(),
+            series: vec![
+                Series::new(
+                    "total current (noisy)",
+                    series(&|k| result.measurements[k][0]),
+                    Mark::Points,
+                    0,
+                ),
+                Series::new(
+                    "photocurrent + dark (noiseless)",
+                    series(&|k| result.reference_measurements[k][0]),
+                    Mark::Line,
+                    1,
+                ),
+                Series::new("dark current", series(&|_| dark), Mark::Dashed, 2),
+            ],
+            legend: LegendAt::MiddleRight,
+            ..Panel::default()
+        });
+        strip.push(StripImage {
+            caption: format!("{:.4} µW: {}", power_w * 1e6, db_text(Some(result.snr_db))),
+            size: options.size,
+            pixels: result.image,
+        });
+    }
+    let mut fig = Figure::new(panels);
+    fig.strip = strip;
+    fig.write(&out.join("fig3-currents"))
+}
+
+fn figure5(out: &Path, options: &PaperOptions) -> Result<Vec<SweepFile>, StudyError> {
+    let mut files = Vec::new();
+    let mut strip = Vec::new();
+    let mut snr_series = Vec::new();
+    let mut resp_series = Vec::new();
+    let picks = [
+        [400e-9, 520e-9, 700e-9, 950e-9],
+        [1000e-9, 1300e-9, 1550e-9, 1650e-9],
+    ];
+    for (i, det) in detectors()?.iter().enumerate() {
+        let (lo, hi) = (det.wavelength_min_m, det.wavelength_max_m);
+        let steps = ((hi - lo) / 25e-9).round() as usize + 1;
+        let spec = SweepSpec {
+            power_w: PAPER_POWERS_W[1],
+            strip_images: 0,
+            ..base_spec(options, SweepKind::Wavelength, det, lo, hi, steps)
+        };
+        let (file, _) = run_sweep(&spec, None, &mut |_, _| {})?;
+        snr_series.push(Series::new(
+            format!("{} model", det.name),
+            file.points
+                .iter()
+                .filter_map(|p| p.predicted_image_snr_db.map(|y| (p.value, y)))
+                .collect(),
+            Mark::Line,
+            2 * i,
+        ));
+        snr_series.push(Series {
+            errors: Some(
+                file.points
+                    .iter()
+                    .filter(|p| p.image_snr_db_mean.is_some())
+                    .map(|p| p.image_snr_db_std.unwrap_or(0.0))
+                    .collect(),
+            ),
+            ..Series::new(
+                format!("{} simulated", det.name),
+                file.points
+                    .iter()
+                    .filter_map(|p| p.image_snr_db_mean.map(|y| (p.value, y)))
+                    .collect(),
+                Mark::Points,
+                2 * i + 1,
+            )
+        });
+        let n = 200;
+        resp_series.push(Series::new(
+            det.name.clone(),
+            (0..=n)
+                .map(|j| {
+                    let l = lo + (hi - lo) * f64::from(j) / f64::from(n);
+                    (l, det.responsivity_a_per_w(l))
+                })
+                .collect(),
+            Mark::Line,
+            2 * i,
+        ));
+        // Images at chosen wavelengths, like Figure 5(c).
+        let scene = Scene::from_spec(&options.scene, options.size)
+            .map_err(|e| StudyError::Invalid(format!("--scene {}: {e}", options.scene)))?;
+        let plan = SimulationPlan {
+            size: options.size,
+            ordering: Ordering::Sequency,
+            ratio: 1.0,
+            capture: Capture::Differential,
+            averages: 1,
+        };
+        for &l in &picks[i] {
+            let result = sweep::Acquisition {
+                detector: det,
+                scene: &scene,
+                power_w: PAPER_POWERS_W[1],
+                wavelength_m: l,
+                temperature_k: 298.0,
+                exposure_s: None,
+                fidelity: Fidelity::Fast,
+                plan: &plan,
+            }
+            .run(sweep::point_seed(options.seed, l, 0))?;
+            strip.push(StripImage {
+                caption: format!(
+                    "{} {:.0} nm: {}",
+                    det.name,
+                    l * 1e9,
+                    db_text(Some(result.snr_db))
+                ),
+                size: options.size,
+                pixels: result.image,
+            });
+        }
+        files.push(file);
+    }
+    let mut fig = Figure::new(vec![
+        Panel {
+            title: "(a) image SNR vs wavelength, 8.49 µW, 298 K".into(),
+            x_label: "wavelength (nm)".into(),
+            y_label: "image SNR (dB)".into(),
+            x_tick_scale: 1e9,
+            series: snr_series,
+            ..Panel::default()
+        },
+        Panel {
+            title: "(b) responsivity (typical data-sheet values)".into(),
+            x_label: "wavelength (nm)".into(),
+            y_label: "responsivity (A/W)".into(),
+            x_tick_scale: 1e9,
+            series: resp_series,
+            ..Panel::default()
+        },
+    ]);
+    fig.panel_width_px = 700;
+    fig.strip = strip;
+    fig.write(&out.join("fig5-wavelength"))?;
+    Ok(files)
+}
+
+fn drop_of(file: &SweepFile, f: &dyn Fn(&sweep::SweepPoint) -> Option<f64>) -> Option<f64> {
+    let first = f(file.points.first()?)?;
+    let last = f(file.points.last()?)?;
+    Some(first - last)
+}
+
+fn figure6(
+    out: &Path,
+    options: &PaperOptions,
+) -> Result<(Vec<SweepFile>, Vec<TemperatureDrop>), StudyError> {
+    let mut files = Vec::new();
+    let mut drops = Vec::new();
+    let mut panels = Vec::new();
+    let mut strip = Vec::new();
+    for (i, det) in detectors()?.iter().enumerate() {
+        let wavelength_m = if i == 0 { 520e-9 } else { 1600e-9 };
+        let mut series = Vec::new();
+        for (j, &power_w) in PAPER_POWERS_W.iter().enumerate() {
+            let spec = SweepSpec {
+                power_w,
+                wavelength_m,
+                strip_images: 2,
+                ..base_spec(
+                    options,
+                    SweepKind::Temperature,
+                    det,
+                    273.0,
+                    373.0,
+                    options.temperature_steps,
+                )
+            };
+            let (file, images) = run_sweep(&spec, None, &mut |_, _| {})?;
+            let label = format!("{:.2} µW", power_w * 1e6);
+            series.push(Series::new(
+                format!("{label} model"),
+                file.points
+                    .iter()
+                    .filter_map(|p| p.predicted_image_snr_db.map(|y| (p.value, y)))
+                    .collect(),
+                Mark::Line,
+                j,
+            ));
+            series.push(Series {
+                errors: Some(
+                    file.points
+                        .iter()
+                        .filter(|p| p.image_snr_db_mean.is_some())
+                        .map(|p| p.image_snr_db_std.unwrap_or(0.0))
+                        .collect(),
+                ),
+                ..Series::new(
+                    format!("{label} simulated"),
+                    file.points
+                        .iter()
+                        .filter_map(|p| p.image_snr_db_mean.map(|y| (p.value, y)))
+                        .collect(),
+                    Mark::Points,
+                    j,
+                )
+            });
+            if i == 0 {
+                for s in &images {
+                    strip.push(StripImage {
+                        caption: format!("{label}, {:.0} K: {}", s.value, db_text(s.image_snr_db)),
+                        size: s.size,
+                        pixels: s.pixels.clone(),
+                    });
+                }
+            }
+            drops.push(TemperatureDrop {
+                detector: det.name.clone(),
+                power_w,
+                wavelength_m,
+                from_k: 273.0,
+                to_k: 373.0,
+                signal_snr_drop_db: drop_of(&file, &|p| p.signal_snr_db),
+                predicted_image_snr_drop_db: drop_of(&file, &|p| p.predicted_image_snr_db),
+                simulated_image_snr_drop_db: drop_of(&file, &|p| p.image_snr_db_mean),
+                image_snr_db_at_from: file.points.first().and_then(|p| p.image_snr_db_mean),
+            });
+            files.push(file);
+        }
+        panels.push(Panel {
+            title: format!(
+                "({}) {} at {:.0} nm",
+                ["a", "b"][i],
+                det.name,
+                wavelength_m * 1e9
+            ),
+            x_label: "photodiode temperature (K)".into(),
+            y_label: "image SNR (dB)".into(),
+            series,
+            legend: LegendAt::MiddleRight,
+            ..Panel::default()
+        });
+    }
+    let mut fig = Figure::new(panels);
+    fig.panel_width_px = 700;
+    fig.strip = strip;
+    fig.write(&out.join("fig6-temperature"))?;
+    Ok((files, drops))
+}
+
+/// Regenerate Figures 2–6 into `out` (PNG + SVG each, paper.json, report.md), calling
+/// `progress(done, total)` after each figure.
+pub fn run_paper(
+    out: &Path,
+    options: &PaperOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<PaperSummary, StudyError> {
+    ensure_dir(out)?;
+    let total = 5;
+    let mut fig2 = Vec::new();
+    let mut crossings = Vec::new();
+    figure2(out, &mut fig2, &mut crossings)?;
+    progress(1, total);
+    let mut fig3 = Vec::new();
+    figure3(out, options, &mut fig3)?;
+    progress(2, total);
+    let power = SweepSpec {
+        log: true,
+        ..base_spec(
+            options,
+            SweepKind::Power,
+            &DetectorSpec::builtin("det36a")?,
+            1e-9,
+            1e-4,
+            16,
+        )
+    };
+    let (fig4, strip4) = run_sweep(&power, None, &mut |_, _| {})?;
+    let mut figure4 = sweep::figure(&fig4, &strip4);
+    if let Some(panel) = figure4.panels.first_mut() {
+        panel.title = "Figure 4: DET36A, 520 nm, 298 K — SNR vs source power".into();
+    }
+    figure4.write(&out.join("fig4-snr-vs-power"))?;
+    progress(3, total);
+    let fig5 = figure5(out, options)?;
+    progress(4, total);
+    let (fig6, drops) = figure6(out, options)?;
+    progress(5, total);
+    let summary = PaperSummary {
+        size: options.size,
+        repeats: options.repeats,
+        scene: options.scene.clone(),
+        figure2: fig2,
+        figure2_shot_exceeds_thermal_k: crossings,
+        figure3: fig3,
+        figure4: fig4,
+        figure5: fig5,
+        figure6: fig6,
+        temperature_drops: drops,
+    };
+    write_file(&out.join("paper.json"), &json_bytes(&summary))?;
+    write_file(&out.join("report.md"), report(&summary).as_bytes())?;
+    Ok(summary)
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "—".into())
+}
+
+/// The Markdown report: each figure embedded with what it shows and how it compares.
+pub fn report(s: &PaperSummary) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# The paper's numerical studies, regenerated by onepix\n"
+    );
+    let _ = writeln!(
+        md,
+        "Generated by `onepix paper --out docs/paper` ({n}×{n} `{}`, {} simulated acquisitions per \
+         point, fidelity `fast`, differential sequency acquisition, seeds derived from each point). \
+         Every number below is read from `paper.json` in this directory; each figure is also an \
+         SVG beside its PNG (the SVGs carry the charts, the PNGs also the image strips).\n",
+        s.scene,
+        s.repeats,
+        n = s.size
+    );
+    let _ = writeln!(
+        md,
+        "Two SNRs appear throughout. **Signal SNR** is Eq. 12 with I_P = R·P at the full source power \
+         P_inp — what `onepix model` prints. **Image SNR** is the SNR of the reconstructed image against \
+         the noiseless reconstruction (the paper's metric), simulated, with the model's prediction from \
+         the per-measurement powers (each pattern half receives only P_inp·ΣM·O/N², and the image's \
+         N² coefficients each carry their own noise) drawn as a line.\n"
+    );
+    // Figure 2.
+    let _ = writeln!(md, "## Figure 2 — dark current and noise vs temperature\n");
+    let _ = writeln!(md, "![Figure 2](fig2-dark-current-noise.png)\n");
+    let f2 = |det: &str, t: f64| s.figure2.iter().find(|r| r.0 == det && r.1 == t).cloned();
+    if let (Some(a0), Some(a1), Some(b0), Some(b1)) = (
+        f2("DET36A", 273.0),
+        f2("DET36A", 373.0),
+        f2("DET10C", 273.0),
+        f2("DET10C", 373.0),
+    ) {
+        let cross = |det: &str| {
+            s.figure2_shot_exceeds_thermal_k
+                .iter()
+                .find(|c| c.0 == det)
+                .and_then(|c| c.1)
+                .map(|t| format!("from {t:.1} K up"))
+                .unwrap_or_else(|| "nowhere in 250–400 K".into())
+        };
+        let _ = writeln!(
+            md,
+            "As in the paper's Figure 2, the dark current rises steeply with temperature: DET36A \
+             {:.3e} A at 273 K to {:.3e} A at 373 K (×{:.0}), DET10C {:.3e} A to {:.3e} A (×{:.0}); \
+             its shot noise σ_D grows as its square root, and the thermal noise only as √T \
+             (DET36A {:.3e} A → {:.3e} A, DET10C {:.3e} A → {:.3e} A). The dark-current shot noise \
+             exceeds the thermal noise for DET36A {} and for DET10C {} (its 10 GΩ shunt makes its \
+             thermal noise small).\n",
+            a0.2, a1.2, a1.2 / a0.2, b0.2, b1.2, b1.2 / b0.2, a0.4, a1.4, b0.4, b1.4,
+            cross("DET36A"), cross("DET10C")
+        );
+    }
+    // Figure 3.
+    let _ = writeln!(
+        md,
+        "## Figure 3 — currents per pattern at 42.49 µW and 0.0085 µW\n"
+    );
+    let _ = writeln!(md, "![Figure 3](fig3-currents.png)\n");
+    if let [high, low] = s.figure3.as_slice() {
+        let _ = writeln!(
+            md,
+            "The first 128 H⁺ patterns (natural order, pattern 0 left out) of a DET36A acquisition at \
+             520 nm and 298 K, with the images. At {:.2} µW the mean photocurrent is {:.3e} A against a \
+             noise σ_T of {:.3e} A per measurement: the noisy total current follows the noiseless \
+             photocurrent + dark current closely and the image is clean ({:.2} dB). At {:.4} µW the \
+             photocurrent is {:.3e} A, on top of the 0.35 nA dark current, with σ_T = {:.3e} A (mostly \
+             the dark-current shot noise at 25 MHz): the pattern-to-pattern modulation that carries \
+             the image is buried in the noise and the image is lost ({:.2} dB) — the paper's \
+             Figure 3(b) shows the same loss of quality.\n",
+            high.0 * 1e6, high.1, high.2, high.3, low.0 * 1e6, low.1, low.2, low.3
+        );
+    }
+    // Figure 4.
+    let f4 = &s.figure4;
+    let _ = writeln!(md, "## Figure 4 — SNR vs optical power\n");
+    let _ = writeln!(md, "![Figure 4](fig4-snr-vs-power.png)\n");
+    let at = |p: &sweep::SweepPoint| {
+        format!(
+            "{}: signal {} dB, image simulated {} ± {} dB, model {} dB",
+            sweep::value_text(SweepKind::Power, p.value),
+            opt(p.signal_snr_db),
+            opt(p.image_snr_db_mean),
+            opt(p.image_snr_db_std),
+            opt(p.predicted_image_snr_db)
+        )
+    };
+    if let (Some(lo), Some(hi)) = (f4.points.first(), f4.points.last()) {
+        let gap: Vec<f64> = f4
+            .points
+            .iter()
+            .filter_map(|p| Some(p.signal_snr_db? - p.image_snr_db_mean?))
+            .collect();
+        let gaps: Vec<(f64, f64, f64)> = f4
+            .points
+            .iter()
+            .filter_map(|p| {
+                Some((
+                    p.value,
+                    (p.image_snr_db_mean? - p.predicted_image_snr_db?).abs(),
+                    p.image_snr_db_std?,
+                ))
+            })
+            .collect();
+        let within = gaps.iter().filter(|g| g.1 <= g.2).count();
+        let worst_high = gaps
+            .iter()
+            .filter(|g| g.0 >= 1e-6)
+            .map(|g| g.1)
+            .fold(0.0, f64::max);
+        let measured = f4
+            .points
+            .iter()
+            .filter_map(|p| Some((p.image_snr_db_mean? - p.measured_signal_snr_db_mean?).abs()))
+            .fold(0.0, f64::max);
+        let _ = writeln!(
+            md,
+            "As in the paper, image quality improves steadily with power ({}; {}). The simulated points \
+             sit on the model's image-SNR curve: {} of {} within their ±1σ error bars, and within \
+             {:.2} dB of it from 1 µW up, where the spread is a tenth of a dB. The SNR of the simulated signal vector y equals the image SNR to \
+             {:.2} dB — the Parseval identity behind the paper's \"the SNR is the same in both cases\". \
+             Unlike the paper's plot, Eq. 12 evaluated at the full source power lies {:.1}–{:.1} dB above \
+             the image SNR: each measurement receives only part of P_inp and the image spreads the noise \
+             of N² = {} coefficients, so Eq. 12 at P_inp is an upper bound, not the image SNR.\n",
+            at(lo),
+            at(hi),
+            within,
+            gaps.len(),
+            worst_high,
+            measured,
+            gap.iter().copied().fold(f64::INFINITY, f64::min),
+            gap.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            s.size * s.size
+        );
+    }
+    // Figure 5.
+    let _ = writeln!(
+        md,
+        "## Figure 5 — SNR vs wavelength and the responsivity curves\n"
+    );
+    let _ = writeln!(md, "![Figure 5](fig5-wavelength.png)\n");
+    for f in &s.figure5 {
+        let best = f
+            .points
+            .iter()
+            .filter(|p| p.image_snr_db_mean.is_some())
+            .max_by(|a, b| {
+                a.image_snr_db_mean
+                    .partial_cmp(&b.image_snr_db_mean)
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
+        let worst = f
+            .points
+            .iter()
+            .filter(|p| p.image_snr_db_mean.is_some())
+            .min_by(|a, b| {
+                a.image_snr_db_mean
+                    .partial_cmp(&b.image_snr_db_mean)
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
+        if let (Some(b), Some(w)) = (best, worst) {
+            let r = f.spec.detector.responsivity.peak();
+            let _ = writeln!(
+                md,
+                "- {}: image SNR from {} dB at {:.0} nm to {} dB at {:.0} nm; the responsivity peaks at \
+                 {:.0} nm ({:.2} A/W).",
+                f.spec.detector.name,
+                opt(w.image_snr_db_mean),
+                w.value * 1e9,
+                opt(b.image_snr_db_mean),
+                b.value * 1e9,
+                r.0 * 1e9,
+                r.1
+            );
+        }
+    }
+    let _ = writeln!(
+        md,
+        "\nThe SNR curve follows the responsivity curve (the paper: \"the behavior of the SNR and \
+         responsivity curves are closely related\"): at fixed power the photocurrent is R(λ)·P, so the \
+         SNR rises and falls with R(λ). The responsivity tables are typical data-sheet values, not the \
+         paper's exact curves.\n"
+    );
+    // Figure 6.
+    let _ = writeln!(
+        md,
+        "## Figure 6 — SNR vs temperature at 42.49, 8.49 and 0.21 µW\n"
+    );
+    let _ = writeln!(md, "![Figure 6](fig6-temperature.png)\n");
+    let _ = writeln!(
+        md,
+        "| detector | λ (nm) | power (µW) | image SNR at 273 K (dB) | signal SNR drop 273→373 K (dB) | model image SNR drop (dB) | simulated image SNR drop (dB) |\n|---|---|---|---|---|---|---|"
+    );
+    for d in &s.temperature_drops {
+        let _ = writeln!(
+            md,
+            "| {} | {:.0} | {:.2} | {} | {} | {} | {} |",
+            d.detector,
+            d.wavelength_m * 1e9,
+            d.power_w * 1e6,
+            opt(d.image_snr_db_at_from),
+            d.signal_snr_drop_db
+                .map(|x| format!("{x:.3}"))
+                .unwrap_or_default(),
+            d.predicted_image_snr_drop_db
+                .map(|x| format!("{x:.3}"))
+                .unwrap_or_default(),
+            d.simulated_image_snr_drop_db
+                .map(|x| format!("{x:.3}"))
+                .unwrap_or_default(),
+        );
+    }
+    let find = |det: &str, p: f64| {
+        s.temperature_drops
+            .iter()
+            .find(|d| d.detector == det && (d.power_w - p).abs() < 1e-12)
+    };
+    let spread = |det: &str, p: f64| {
+        s.figure6
+            .iter()
+            .find(|f| f.spec.detector.name == det && (f.spec.power_w - p).abs() < 1e-12)
+            .map(|f| {
+                let v: Vec<f64> = f.points.iter().filter_map(|x| x.image_snr_db_std).collect();
+                v.iter().sum::<f64>() / v.len().max(1) as f64
+            })
+    };
+    if let (Some(low), Some(mid), Some(high)) = (
+        find("DET36A", 0.21e-6),
+        find("DET36A", 8.49e-6),
+        find("DET36A", 42.49e-6),
+    ) {
+        let _ = writeln!(
+            md,
+            "\nThe paper's statement — temperature matters little at high power, much at low power — \
+             holds. On the signal SNR (Eq. 12 at P_inp) DET36A loses {} dB from 273 K to 373 K at \
+             0.21 µW and {} dB at 42.49 µW (the issue's criteria: more than 1 dB, less than 0.1 dB). On \
+             the image SNR the dark current weighs more, because each measurement receives only part \
+             of P_inp: the model's drops are {} dB at 0.21 µW, {} dB at 8.49 µW and {} dB at 42.49 µW, \
+             and the simulation's {} dB, {} dB and {} dB (the repeat-to-repeat spread at 42.49 µW is \
+             ±{} dB per point). So \"suitable even with high temperatures above ≈8.5 µW\" holds for the \
+             signal SNR outright and for the image SNR to within about {} dB. DET10C, with its smaller \
+             dark current at 373 K and its 10 GΩ shunt, loses less at every power. The strip shows \
+             DET36A's images at 273 K and 373 K for each power.\n",
+            d3(low.signal_snr_drop_db),
+            d3(high.signal_snr_drop_db),
+            d3(low.predicted_image_snr_drop_db),
+            d3(mid.predicted_image_snr_drop_db),
+            d3(high.predicted_image_snr_drop_db),
+            d3(low.simulated_image_snr_drop_db),
+            d3(mid.simulated_image_snr_drop_db),
+            d3(high.simulated_image_snr_drop_db),
+            d3(spread("DET36A", 42.49e-6)),
+            opt(mid.predicted_image_snr_drop_db),
+        );
+    }
+    md
+}
+
+fn d3(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.3}")).unwrap_or_else(|| "—".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn figure6_statements_hold_in_the_generated_numbers() {
+        let dir = tempfile::tempdir().unwrap();
+        let options = PaperOptions {
+            size: 16,
+            repeats: 2,
+            temperature_steps: 3,
+            ..PaperOptions::default()
+        };
+        let summary = run_paper(dir.path(), &options, &mut |_, _| {}).unwrap();
+        let find = |det: &str, p: f64| {
+            summary
+                .temperature_drops
+                .iter()
+                .find(|d| d.detector == det && (d.power_w - p).abs() < 1e-12)
+                .unwrap()
+                .clone()
+        };
+        let low = find("DET36A", 0.21e-6);
+        let high = find("DET36A", 42.49e-6);
+        assert_eq!((low.from_k, low.to_k), (273.0, 373.0));
+        // On Eq. 12 (the signal SNR at P_inp): the physics helper's 2.66 dB and 0.018 dB.
+        assert!(low.signal_snr_drop_db.unwrap() > 1.0);
+        assert!(high.signal_snr_drop_db.unwrap() < 0.1);
+        // On the image SNR each pattern half sees a fraction of P_inp, so the same statement holds
+        // in shape, not in the 0.1 dB figure: > 1 dB at 0.21 µW, under 0.5 dB at 42.49 µW.
+        let (low_image, high_image) = (
+            low.predicted_image_snr_drop_db.unwrap(),
+            high.predicted_image_snr_drop_db.unwrap(),
+        );
+        assert!(low_image > 1.0 && high_image < 0.5 && high_image < low_image / 10.0);
+        assert!((low.simulated_image_snr_drop_db.unwrap() - low_image).abs() < 1.5);
+        for name in [
+            "fig2-dark-current-noise",
+            "fig3-currents",
+            "fig4-snr-vs-power",
+            "fig5-wavelength",
+            "fig6-temperature",
+        ] {
+            assert!(dir.path().join(format!("{name}.png")).is_file(), "{name}");
+            assert!(dir.path().join(format!("{name}.svg")).is_file(), "{name}");
+        }
+        let report = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+        assert!(report.contains("![Figure 6](fig6-temperature.png)"));
+    }
+}

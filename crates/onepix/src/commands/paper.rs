@@ -1,0 +1,70 @@
+//! `onepix paper`: regenerate the paper's Figures 2–6 with a report (onepix_studies::paper).
+
+use super::sweep::{print_out, progress_bar, study_error};
+use crate::error::{input, CliError};
+use onepix_studies::paper::{run_paper, PaperOptions};
+use std::path::PathBuf;
+
+/// Arguments of `onepix paper`.
+#[derive(Debug, clap::Args)]
+pub struct PaperArgs {
+    /// Output directory (figures as PNG + SVG, paper.json, report.md).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Image side N (the paper: 64).
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    pub size: usize,
+    /// Simulated acquisitions per point.
+    #[arg(long, default_value_t = 5)]
+    pub repeats: u32,
+    /// Temperatures per Figure 6 curve (273 K to 373 K).
+    #[arg(long, default_value_t = 11)]
+    pub temperature_steps: usize,
+    /// Scene: phantom:logo|resolution|natural or a PNG file.
+    #[arg(long, default_value = "phantom:logo", value_name = "PNG|phantom:NAME")]
+    pub scene: String,
+    /// Base seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print paper.json's temperature drops as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Run the verb.
+pub fn run(args: &PaperArgs) -> Result<(), CliError> {
+    crate::input::check_size(args.size)?;
+    if !(1..=1000).contains(&args.repeats) {
+        return Err(input(format!(
+            "--repeats {} is out of range: allowed 1..=1000",
+            args.repeats
+        )));
+    }
+    if !(2..=101).contains(&args.temperature_steps) {
+        return Err(input(format!(
+            "--temperature-steps {} is out of range: allowed 2..=101",
+            args.temperature_steps
+        )));
+    }
+    let options = PaperOptions {
+        size: args.size,
+        repeats: args.repeats,
+        scene: args.scene.clone(),
+        seed: args.seed,
+        temperature_steps: args.temperature_steps,
+    };
+    let bar = progress_bar(5, "figures");
+    let summary = run_paper(&args.out, &options, &mut |done, _| {
+        bar.set_position(done as u64)
+    })
+    .map_err(study_error)?;
+    bar.finish_and_clear();
+    if args.json {
+        let text = serde_json::to_string_pretty(&summary.temperature_drops)
+            .map_err(|e| CliError::Runtime(e.into()))?;
+        print_out(&text)?;
+    } else {
+        print_out(&format!("wrote {}", args.out.join("report.md").display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,240 @@
+//! `onepix sweep`: one parameter swept, the model's and the simulator's SNR at each point.
+//!
+//! `onepix sweep KIND --from A --to B …` runs (a shard of) a sweep; `onepix sweep merge DIR… --out
+//! DIR` joins shard directories into the single-machine result (see onepix_studies::sweep).
+
+use crate::cli::FidelityArg;
+use crate::error::{input, CliError};
+use crate::input::load_detector;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use onepix_sim::Fidelity;
+use onepix_studies::sweep::{self, Shard, SweepKind, SweepSpec};
+use onepix_studies::StudyError;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+/// What `onepix sweep` does: sweep one parameter, or merge shard directories.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SweepWhat {
+    /// Source power P_inp (W).
+    Power,
+    /// Source wavelength (m).
+    Wavelength,
+    /// Photodiode temperature (K).
+    Temperature,
+    /// Sampling ratio M/N² in (0, 1].
+    Ratio,
+    /// DAQ integration time per pattern (s): noise bandwidth min(B, 1/(2τ)).
+    Exposure,
+    /// Merge the shard directories given after it into --out.
+    Merge,
+}
+
+/// Arguments of `onepix sweep`.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// The parameter to sweep, or `merge` followed by shard directories.
+    #[arg(value_enum)]
+    pub what: SweepWhat,
+    /// Shard directories to merge (only with `merge`).
+    #[arg(value_name = "DIR")]
+    pub dirs: Vec<PathBuf>,
+    /// Photodiode: det36a, det10c, or a detector TOML file.
+    #[arg(long, default_value = "det36a", value_name = "NAME|FILE.toml")]
+    pub detector: String,
+    /// Source power P_inp in watts (when not swept).
+    #[arg(long, default_value_t = 42.49e-6, value_name = "W")]
+    pub power_w: f64,
+    /// Wavelength in metres (when not swept).
+    #[arg(long, default_value_t = 520e-9, value_name = "M")]
+    pub wavelength_m: f64,
+    /// Photodiode temperature in kelvin (when not swept).
+    #[arg(long, default_value_t = 298.0, value_name = "K")]
+    pub temperature_k: f64,
+    /// Sampling ratio (when not swept).
+    #[arg(long, default_value_t = 1.0)]
+    pub ratio: f64,
+    /// DAQ integration time per pattern in seconds (when not swept); without it, one sample at
+    /// the detector's bandwidth as in the paper.
+    #[arg(long, value_name = "S")]
+    pub exposure_s: Option<f64>,
+    /// First swept value (SI units).
+    #[arg(long)]
+    pub from: Option<f64>,
+    /// Last swept value (SI units).
+    #[arg(long)]
+    pub to: Option<f64>,
+    /// Number of points.
+    #[arg(long, default_value_t = 10)]
+    pub steps: usize,
+    /// Space the points geometrically.
+    #[arg(long)]
+    pub log: bool,
+    /// Simulated acquisitions per point (independent seeds).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: u32,
+    /// Image side N (power of two).
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    pub size: usize,
+    /// Scene: phantom:logo|resolution|natural or a PNG file.
+    #[arg(long, default_value = "phantom:logo", value_name = "PNG|phantom:NAME")]
+    pub scene: String,
+    /// Built-in ordering.
+    #[arg(long, default_value = "sequency")]
+    pub ordering: String,
+    /// Repeats of each pattern, averaged.
+    #[arg(long, default_value_t = 1)]
+    pub averages: u32,
+    /// Simulator fidelity.
+    #[arg(long, value_enum, default_value_t = FidelityArg::Fast)]
+    pub fidelity: FidelityArg,
+    /// Base seed (each point's seeds derive from it and the point's value).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Reconstructed images in the strip under the plot (0..=16).
+    #[arg(long, default_value_t = 5)]
+    pub strip: usize,
+    /// Run only shard i of n (points with index mod n = i).
+    #[arg(long, value_name = "i/n")]
+    pub shard: Option<String>,
+    /// Output directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Print sweep.json on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The simulator's fidelity for a command-line level.
+pub(crate) fn fidelity(arg: FidelityArg) -> Fidelity {
+    match arg {
+        FidelityArg::Paper => Fidelity::Paper,
+        FidelityArg::Fast => Fidelity::Fast,
+        FidelityArg::Photon => Fidelity::Photon,
+        FidelityArg::Auto => Fidelity::Auto,
+        FidelityArg::Noiseless => Fidelity::Noiseless,
+    }
+}
+
+/// Bad parameters exit 2; anything that failed while doing valid work exits 1.
+pub(crate) fn study_error(error: StudyError) -> CliError {
+    match error {
+        StudyError::OutOfRange { .. } | StudyError::Invalid(_) | StudyError::Json { .. } => {
+            input(error)
+        }
+        other => CliError::Runtime(other.into()),
+    }
+}
+
+/// Print to stdout; a closed pipe (`| head`) ends the output quietly instead of panicking.
+pub(crate) fn print_out(text: &str) -> Result<(), CliError> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(CliError::Runtime(e.into())),
+        _ => Ok(()),
+    }
+}
+
+/// A progress bar on a terminal's stderr, hidden otherwise.
+pub(crate) fn progress_bar(total: u64, what: &str) -> ProgressBar {
+    let target = if std::io::stderr().is_terminal() {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    };
+    let bar = ProgressBar::with_draw_target(Some(total), target);
+    if let Ok(style) = ProgressStyle::with_template(&format!(
+        "{{bar:40}} {{pos}}/{{len}} {what}  {{elapsed_precise}} (eta {{eta}})"
+    )) {
+        bar.set_style(style);
+    }
+    bar
+}
+
+fn kind(what: SweepWhat) -> Option<SweepKind> {
+    Some(match what {
+        SweepWhat::Power => SweepKind::Power,
+        SweepWhat::Wavelength => SweepKind::Wavelength,
+        SweepWhat::Temperature => SweepKind::Temperature,
+        SweepWhat::Ratio => SweepKind::Ratio,
+        SweepWhat::Exposure => SweepKind::Exposure,
+        SweepWhat::Merge => return None,
+    })
+}
+
+fn report(args: &SweepArgs, file: &sweep::SweepFile) -> Result<(), CliError> {
+    if args.json {
+        let text = serde_json::to_string_pretty(file).map_err(|e| CliError::Runtime(e.into()))?;
+        print_out(&text)
+    } else {
+        print_out(&format!(
+            "{} points of a {} sweep — wrote {}",
+            file.points.len(),
+            file.spec.kind.name(),
+            args.out.join("sweep.csv").display()
+        ))
+    }
+}
+
+/// Run the verb.
+pub fn run(args: &SweepArgs) -> Result<(), CliError> {
+    let Some(kind) = kind(args.what) else {
+        if args.dirs.is_empty() {
+            return Err(input(
+                "sweep merge: give the shard directories: onepix sweep merge DIR… --out DIR",
+            ));
+        }
+        let dirs: Vec<&std::path::Path> = args.dirs.iter().map(|d| d.as_path()).collect();
+        let (file, strip) = sweep::merge(&dirs).map_err(study_error)?;
+        sweep::write_outputs(&args.out, &file, &strip).map_err(study_error)?;
+        return report(args, &file);
+    };
+    if !args.dirs.is_empty() {
+        return Err(input(format!(
+            "unexpected directory {} after `sweep {}` (directories go with `sweep merge`)",
+            args.dirs[0].display(),
+            kind.name()
+        )));
+    }
+    let (Some(from), Some(to)) = (args.from, args.to) else {
+        return Err(input(format!(
+            "--from and --to are required for `sweep {}` ({} in SI units)",
+            kind.name(),
+            kind.column()
+        )));
+    };
+    let shard = args
+        .shard
+        .as_deref()
+        .map(Shard::parse)
+        .transpose()
+        .map_err(study_error)?;
+    let spec = SweepSpec {
+        power_w: args.power_w,
+        wavelength_m: args.wavelength_m,
+        temperature_k: args.temperature_k,
+        ratio: args.ratio,
+        exposure_s: args.exposure_s,
+        log: args.log,
+        repeats: args.repeats,
+        size: args.size,
+        scene: args.scene.clone(),
+        ordering: args.ordering.clone(),
+        averages: args.averages,
+        fidelity: fidelity(args.fidelity),
+        seed: args.seed,
+        strip_images: args.strip,
+        ..SweepSpec::new(kind, load_detector(&args.detector)?, from, to, args.steps)
+    };
+    spec.validate().map_err(study_error)?;
+    let bar = progress_bar(0, "points");
+    let (file, strip) = sweep::run_sweep(&spec, shard, &mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .map_err(study_error)?;
+    bar.finish_and_clear();
+    sweep::write_outputs(&args.out, &file, &strip).map_err(study_error)?;
+    report(args, &file)
+}
