@@ -53,3 +53,32 @@ fn stored_image_is_the_reconstruction_of_stored_measurements_and_batching_is_inv
     );
     assert_eq!(rows, rows_batched);
 }
+
+#[test]
+fn a_plan_can_ask_for_tv_and_the_stored_image_is_the_tv_reconstruction() {
+    let text = "[plan]\nsize = 32\nratio = 0.1\nreconstruction = \"tv\"\n[bench]\nseed = 2\n";
+    let config = Config::from_toml_str(text, "t").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (rows, image) = acquire(&config, dir.path());
+    let order = Ordering::Sequency.indices(32).unwrap();
+    let zero_filled = reconstruct(32, &order, &rows, Capture::Differential).unwrap();
+    let tv = onepix_cs::reconstruct(
+        &onepix_cs::Method::Tv { lambda: None },
+        32,
+        &order,
+        &rows,
+        Capture::Differential,
+        None,
+        &onepix_cs::Budget::default(),
+    )
+    .unwrap()
+    .image;
+    assert_eq!(image, tv);
+    assert_ne!(image, zero_filled);
+    // The run record keeps the method, and re-reconstruction from raw samples uses it too.
+    let store = RunStore::open(dir.path()).unwrap();
+    let run = store.list().unwrap().pop().unwrap();
+    assert_eq!(run.plan.reconstruction, "tv");
+    let rebuilt = store.reconstruct_from_raw(run.id.as_str()).unwrap();
+    assert_eq!(rebuilt.last().unwrap().image.as_ref().unwrap(), &tv);
+}

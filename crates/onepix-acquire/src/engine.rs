@@ -20,8 +20,8 @@ use crate::raw::{
     RawRecord, FLAG_ACCEPTED, FLAG_DUPLICATE, FLAG_OUT_OF_ORDER, FLAG_OUT_OF_RANGE, NO_PATTERN,
 };
 use crate::store::{
-    image_of, write_frame, write_results, EndReason, FrameResult, Reconstruction, RowAccumulator,
-    RunHandle, RunId, RunRecord, RunState, RunStore, StoreError,
+    image_of, result_image, write_frame, write_results, EndReason, FrameResult, Reconstruction,
+    RowAccumulator, RunHandle, RunId, RunRecord, RunState, RunStore, StoreError,
 };
 use onepix_core::{
     Detector, DeviceError, DeviceErrorKind, Modulator, Pattern, PatternBatch, Polarity, Sample,
@@ -898,12 +898,13 @@ impl Worker {
             let n = self.plan.size();
             let result = FrameResult {
                 frame,
-                image: image_of(
+                image: result_image(
                     n,
                     &self.order,
                     &self.rows,
                     self.plan.capture(),
                     self.options.threads,
+                    &self.plan.plan().reconstruction,
                 ),
                 order: std::mem::take(&mut self.order),
                 rows: std::mem::take(&mut self.rows),
@@ -1011,7 +1012,14 @@ impl Worker {
         if !self.rows.is_empty() {
             frames.push(FrameResult {
                 frame: self.frame,
-                image: image_of(n, &self.order, &self.rows, capture, self.options.threads),
+                image: result_image(
+                    n,
+                    &self.order,
+                    &self.rows,
+                    capture,
+                    self.options.threads,
+                    &self.plan.plan().reconstruction,
+                ),
                 complete: self.rows.len() == self.plan.walsh_per_frame(),
                 order: std::mem::take(&mut self.order),
                 rows: std::mem::take(&mut self.rows),

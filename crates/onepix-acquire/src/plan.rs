@@ -25,7 +25,7 @@ pub const MAX_AVERAGES: u32 = 10_000;
 pub const MAX_REPEATS: u32 = 1_000_000;
 /// Longest exposure or dark time accepted, in seconds (a DMD shows a pattern for seconds at most).
 pub const MAX_TIME_S: f64 = 60.0;
-/// The only reconstruction method so far.
+/// The default reconstruction method (the zero-filled inverse transform).
 pub const RECONSTRUCTION_FWHT: &str = "fwht";
 
 fn default_ordering() -> String {
@@ -246,12 +246,13 @@ impl Plan {
                 ),
             );
         }
-        if self.reconstruction != RECONSTRUCTION_FWHT {
+        if self.reconstruction.parse::<onepix_cs::Method>().is_err() {
             err(
                 "reconstruction",
                 format!(
-                    "reconstruction {:?} is not available: allowed \"{RECONSTRUCTION_FWHT}\"",
-                    self.reconstruction
+                    "reconstruction {:?} is not available: allowed \"{}\"",
+                    self.reconstruction,
+                    onepix_cs::Method::NAMES.join("\", \"")
                 ),
             );
         }
@@ -592,7 +593,7 @@ mod tests {
             averages: 0,
             repeats: 0,
             trigger: TriggerMode::External,
-            reconstruction: "tv".into(),
+            reconstruction: "magic".into(),
         };
         let err = plan.validate(&dmd(), &daq()).unwrap_err();
         let fields: Vec<&str> = err

@@ -538,6 +538,35 @@ impl RowAccumulator {
     }
 }
 
+/// The result image of `rows` by the plan's `method` (`fwht`, `tikhonov`, `tv`), or `None` when
+/// pattern 0 (the I₀ reference) is missing. Previews always use the zero-filled transform: it is
+/// one FWHT, where an iterative method would stall the acquisition it is showing.
+pub(crate) fn result_image(
+    n: usize,
+    order: &[u32],
+    rows: &[[f64; 2]],
+    capture: Capture,
+    threads: usize,
+    method: &str,
+) -> Option<Vec<f64>> {
+    let method = method
+        .parse::<onepix_cs::Method>()
+        .unwrap_or(onepix_cs::Method::Fwht);
+    if method == onepix_cs::Method::Fwht {
+        return image_of(n, order, rows, capture, threads);
+    }
+    if rows.is_empty() || !order.contains(&0) {
+        return None;
+    }
+    let budget = onepix_cs::Budget {
+        threads,
+        ..onepix_cs::Budget::default()
+    };
+    onepix_cs::reconstruct(&method, n, order, rows, capture, None, &budget)
+        .ok()
+        .map(|r| r.image)
+}
+
 /// Zero-filled image of `rows`, or `None` when pattern 0 (the I₀ reference) is missing.
 pub(crate) fn image_of(
     n: usize,
@@ -605,7 +634,14 @@ fn rebuild(record: &RunRecord, records: &[RawRecord]) -> Result<Reconstruction, 
     }
     for f in &mut frames {
         f.complete = f.rows.len() as u64 == record.counts.walsh_per_frame;
-        f.image = image_of(n, &f.order, &f.rows, capture, 1);
+        f.image = result_image(
+            n,
+            &f.order,
+            &f.rows,
+            capture,
+            1,
+            &record.plan.reconstruction,
+        );
     }
     Ok(Reconstruction {
         size: n,

@@ -38,7 +38,7 @@ pub struct PlanDoc {
     pub repeats: Option<u32>,
     /// internal (default) or external.
     pub trigger: Option<String>,
-    /// "fwht" (default, the only one).
+    /// "fwht" (default, zero-filled inverse transform), "tikhonov" or "tv" (compressive).
     pub reconstruction: Option<String>,
 }
 

@@ -847,3 +847,35 @@ async fn emulated_hardware_kit_acquires_through_the_daemon() {
     assert_eq!(image_of(&server, &id).await.dim(), (16, 16));
     server.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plans_choose_their_reconstruction_method() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = TestServer::start(dir.path(), sim_config(false), None).await;
+    let zero_filled = server.create(json!({"size": 32, "ratio": 0.1})).await;
+    let tv = server
+        .create(json!({"size": 32, "ratio": 0.1, "reconstruction": "tv"}))
+        .await;
+    for id in [&zero_filled, &tv] {
+        let run = server.wait_final(id).await;
+        assert_eq!(run["state"], "completed", "{run}");
+    }
+    assert_eq!(server.run(&tv).await["plan"]["reconstruction"], "tv");
+    // Same bench and seed, same measurements: only the method differs.
+    assert_ne!(
+        image_of(&server, &zero_filled).await,
+        image_of(&server, &tv).await
+    );
+    let r = server
+        .post_json(
+            "/acquisitions",
+            &json!({"size": 32, "reconstruction": "magic"}),
+        )
+        .await;
+    let body = problem(r, 422).await;
+    assert!(
+        body["errors"].to_string().contains("reconstruction"),
+        "{body}"
+    );
+    server.shutdown().await.unwrap();
+}
