@@ -1,6 +1,8 @@
 //! Command-line arguments: what each verb accepts, with its defaults.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use onepix_rig::BenchSettings;
+use onepix_sim::{Extras, Fidelity};
 use std::path::PathBuf;
 
 /// onepix — single-pixel camera acquisition, simulation and reconstruction.
@@ -156,15 +158,9 @@ pub enum FidelityArg {
     Noiseless,
 }
 
-/// `onepix simulate`.
+/// The simulated bench's light, photodiode and noise (shared by `simulate` and `compare`).
 #[derive(Debug, Args)]
-pub struct SimulateArgs {
-    /// Scene: a grayscale PNG (white = fully transmitting) or phantom:logo|resolution|natural.
-    #[arg(long, default_value = "phantom:logo", value_name = "PNG|phantom:NAME")]
-    pub scene: String,
-    /// Image side N (a power of two, 2..=2048).
-    #[arg(long, default_value_t = 64, value_name = "N")]
-    pub size: usize,
+pub struct LightArgs {
     /// Detector: det36a, det10c, or a detector TOML file.
     #[arg(long, default_value = "det36a", value_name = "NAME|FILE.toml")]
     pub detector: String,
@@ -192,6 +188,56 @@ pub struct SimulateArgs {
         value_name = "K"
     )]
     pub temperature_k: f64,
+    /// Fidelity level.
+    #[arg(long, value_enum, default_value_t = FidelityArg::Fast)]
+    pub fidelity: FidelityArg,
+    /// Random seed (same seed, same bytes).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl LightArgs {
+    /// The bench settings these flags describe, for `scene`.
+    pub fn bench_settings(&self, scene: &str, extras: Extras, real_time: bool) -> BenchSettings {
+        BenchSettings {
+            scene: scene.to_string(),
+            photodiode: self.detector.clone(),
+            source_power_w: self.power_w,
+            wavelength_m: self.wavelength_m,
+            temperature_k: self.temperature_k,
+            fidelity: self.fidelity.into(),
+            seed: self.seed,
+            real_time,
+            pattern_memory: None,
+            extras,
+        }
+    }
+}
+
+impl From<FidelityArg> for Fidelity {
+    fn from(arg: FidelityArg) -> Fidelity {
+        match arg {
+            FidelityArg::Paper => Fidelity::Paper,
+            FidelityArg::Fast => Fidelity::Fast,
+            FidelityArg::Photon => Fidelity::Photon,
+            FidelityArg::Auto => Fidelity::Auto,
+            FidelityArg::Noiseless => Fidelity::Noiseless,
+        }
+    }
+}
+
+/// `onepix simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Scene: a grayscale PNG (white = fully transmitting) or phantom:logo|resolution|natural.
+    #[arg(long, default_value = "phantom:logo", value_name = "PNG|phantom:NAME")]
+    pub scene: String,
+    /// Image side N (a power of two, 2..=2048).
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    pub size: usize,
+    /// The light, the photodiode and the noise model.
+    #[command(flatten)]
+    pub light: LightArgs,
     /// Ordering: natural, sequency, cake-cutting, russian-dolls, or a permutation file.
     #[arg(long, default_value = "sequency", value_name = "NAME|FILE")]
     pub ordering: String,
@@ -212,12 +258,6 @@ pub struct SimulateArgs {
     /// Reconstruction method: fwht, tikhonov or tv (noise-aware, from the detector model).
     #[arg(long, default_value = "fwht", value_name = "fwht|tikhonov|tv")]
     pub reconstruction: String,
-    /// Fidelity level.
-    #[arg(long, value_enum, default_value_t = FidelityArg::Fast)]
-    pub fidelity: FidelityArg,
-    /// Random seed (same seed, same bytes).
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
     /// TOML file with the optional non-ideal effects (ADC, TIA, background, contrast, …).
     #[arg(long, value_name = "FILE.toml")]
     pub extras: Option<PathBuf>,

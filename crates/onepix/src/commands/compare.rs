@@ -6,7 +6,7 @@
 //! reference is the noiseless full-sampling image of the same bench, so every cell is scored
 //! against the same truth.
 
-use crate::cli::FidelityArg;
+use crate::cli::{FidelityArg, LightArgs};
 use crate::error::{input, CliError};
 use crate::{input as read, output};
 use onepix_core::metrics::{psnr_db, ssim};
@@ -14,7 +14,7 @@ use onepix_core::ordering::{pattern_count, Ordering};
 use onepix_core::reconstruct::Capture;
 use onepix_cs::report::{plot_svg, to_csv, to_markdown, CompareRow};
 use onepix_cs::{Budget, Method, NoiseModel, TvSolver};
-use onepix_rig::{bench_config, BenchSettings};
+use onepix_rig::bench_config;
 use onepix_sim::{simulate, Extras, Fidelity, SimulationPlan};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -42,42 +42,12 @@ pub struct CompareArgs {
         value_name = "O,O,…"
     )]
     pub orderings: String,
-    /// Detector: det36a, det10c, or a detector TOML file.
-    #[arg(long, default_value = "det36a", value_name = "NAME|FILE.toml")]
-    pub detector: String,
-    /// Source power arriving at the DMD (P_inp, spread over the N×N macro-pixels), W.
-    #[arg(
-        long,
-        default_value_t = 42.49e-6,
-        allow_hyphen_values = true,
-        value_name = "W"
-    )]
-    pub power_w: f64,
-    /// Wavelength, m.
-    #[arg(
-        long,
-        default_value_t = 520e-9,
-        allow_hyphen_values = true,
-        value_name = "M"
-    )]
-    pub wavelength_m: f64,
-    /// Detector temperature, K.
-    #[arg(
-        long,
-        default_value_t = 298.0,
-        allow_hyphen_values = true,
-        value_name = "K"
-    )]
-    pub temperature_k: f64,
+    /// The light, the photodiode and the noise model.
+    #[command(flatten)]
+    pub light: LightArgs,
     /// Single-ended capture (H⁺ only plus the all-on pattern).
     #[arg(long)]
     pub single_ended: bool,
-    /// Fidelity level of the simulated noise.
-    #[arg(long, value_enum, default_value_t = FidelityArg::Fast)]
-    pub fidelity: FidelityArg,
-    /// Random seed.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
     /// Iteration cap of the iterative methods.
     #[arg(long, default_value_t = 500, value_name = "N")]
     pub max_iterations: usize,
@@ -99,16 +69,6 @@ pub struct CompareArgs {
     /// Print compare.json to standard output instead of the table.
     #[arg(long)]
     pub json: bool,
-}
-
-fn fidelity(arg: FidelityArg) -> Fidelity {
-    match arg {
-        FidelityArg::Paper => Fidelity::Paper,
-        FidelityArg::Fast => Fidelity::Fast,
-        FidelityArg::Photon => Fidelity::Photon,
-        FidelityArg::Auto => Fidelity::Auto,
-        FidelityArg::Noiseless => Fidelity::Noiseless,
-    }
 }
 
 /// Comma-separated non-empty fields.
@@ -195,27 +155,21 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
             TvSolver::Fista
         },
     };
-    let settings = BenchSettings {
-        scene: args.scene.clone(),
-        photodiode: args.detector.clone(),
-        source_power_w: args.power_w,
-        wavelength_m: args.wavelength_m,
-        temperature_k: args.temperature_k,
-        fidelity: fidelity(args.fidelity),
-        seed: args.seed,
-        real_time: false,
-        pattern_memory: None,
-        extras: Extras::default(),
-    };
+    let settings = args
+        .light
+        .bench_settings(&args.scene, Extras::default(), false);
     let config = bench_config(&settings, n, Path::new(".")).map_err(input)?;
     let capture = if args.single_ended {
         Capture::SingleEnded
     } else {
         Capture::Differential
     };
-    let noise = match args.fidelity {
+    let noise = match args.light.fidelity {
         FidelityArg::Noiseless => None,
-        _ => Some(NoiseModel::detector(&config.detector, args.temperature_k)),
+        _ => Some(NoiseModel::detector(
+            &config.detector,
+            args.light.temperature_k,
+        )),
     };
     // The truth: the noiseless full-sampling image (its reference reconstruction).
     let truth = simulate(
@@ -270,7 +224,7 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
     output::ensure_dir(&args.out)?;
     let title = format!(
         "{} {n}×{n}, {} at {:.3e} W",
-        args.scene, args.detector, args.power_w
+        args.scene, args.light.detector, args.light.power_w
     );
     let write = |name: &str, text: &str| -> Result<(), CliError> {
         let path = args.out.join(name);
@@ -281,12 +235,12 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
     let markdown = format!(
         "# onepix compare: {title}\n\nPSNR and SSIM against the noiseless full-sampling image; noise from the `{}` simulator, \
          {} capture, seed {}. Time is the reconstruction alone.\n\n{}",
-        serde_json::to_value(fidelity(args.fidelity))
+        serde_json::to_value(Fidelity::from(args.light.fidelity))
             .ok()
             .and_then(|v| v.as_str().map(str::to_owned))
             .unwrap_or_default(),
         if args.single_ended { "single-ended" } else { "differential" },
-        args.seed,
+        args.light.seed,
         to_markdown(&rows)
     );
     write("compare.md", &markdown)?;
@@ -313,13 +267,13 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
         "inputs": {
             "scene": args.scene,
             "size": n,
-            "detector": args.detector,
-            "power_w": args.power_w,
-            "wavelength_m": args.wavelength_m,
-            "temperature_k": args.temperature_k,
+            "detector": args.light.detector,
+            "power_w": args.light.power_w,
+            "wavelength_m": args.light.wavelength_m,
+            "temperature_k": args.light.temperature_k,
             "differential": !args.single_ended,
-            "fidelity": fidelity(args.fidelity),
-            "seed": args.seed,
+            "fidelity": Fidelity::from(args.light.fidelity),
+            "seed": args.light.seed,
             "max_iterations": args.max_iterations,
             "tolerance": args.tolerance,
             "time_budget_s": args.time_budget_s,

@@ -1,25 +1,15 @@
 //! `onepix simulate`: a whole simulated acquisition through the Modulator/Detector traits.
 
 use super::db_json;
-use crate::cli::{FidelityArg, SimulateArgs};
+use crate::cli::SimulateArgs;
 use crate::error::{input, CliError};
 use crate::{input as read, output};
 use onepix_core::reconstruct::Capture;
 use onepix_cs::{Budget, Method, NoiseModel};
-use onepix_rig::{bench_config, BenchSettings};
-use onepix_sim::{simulate, Extras, Fidelity, SimulationPlan};
+use onepix_rig::bench_config;
+use onepix_sim::{simulate, Extras, SimulationPlan};
 use std::path::Path;
 use std::time::Instant;
-
-fn fidelity(arg: FidelityArg) -> Fidelity {
-    match arg {
-        FidelityArg::Paper => Fidelity::Paper,
-        FidelityArg::Fast => Fidelity::Fast,
-        FidelityArg::Photon => Fidelity::Photon,
-        FidelityArg::Auto => Fidelity::Auto,
-        FidelityArg::Noiseless => Fidelity::Noiseless,
-    }
-}
 
 fn load_extras(args: &SimulateArgs) -> Result<Extras, CliError> {
     let Some(path) = &args.extras else {
@@ -47,18 +37,9 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         )));
     }
     let ordering = read::load_ordering(&args.ordering, n)?;
-    let settings = BenchSettings {
-        scene: args.scene.clone(),
-        photodiode: args.detector.clone(),
-        source_power_w: args.power_w,
-        wavelength_m: args.wavelength_m,
-        temperature_k: args.temperature_k,
-        fidelity: fidelity(args.fidelity),
-        seed: args.seed,
-        real_time: args.real_time,
-        pattern_memory: None,
-        extras: load_extras(args)?,
-    };
+    let settings = args
+        .light
+        .bench_settings(&args.scene, load_extras(args)?, args.real_time);
     let config = bench_config(&settings, n, Path::new(".")).map_err(input)?;
     let capture = if args.single_ended {
         Capture::SingleEnded
@@ -141,16 +122,16 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             "scene": args.scene,
             "size": n,
             "detector": config.detector,
-            "power_w": args.power_w,
-            "wavelength_m": args.wavelength_m,
-            "temperature_k": args.temperature_k,
+            "power_w": args.light.power_w,
+            "wavelength_m": args.light.wavelength_m,
+            "temperature_k": args.light.temperature_k,
             "ordering": ordering.name(),
             "ratio": args.ratio,
             "differential": !args.single_ended,
             "averages": args.averages,
             "reconstruction": method.name(),
             "fidelity": result.fidelity_requested,
-            "seed": args.seed,
+            "seed": args.light.seed,
             "extras": config.extras,
             "real_time": args.real_time,
         },

@@ -105,17 +105,6 @@ pub struct SweepArgs {
     pub json: bool,
 }
 
-/// The simulator's fidelity for a command-line level.
-pub(crate) fn fidelity(arg: FidelityArg) -> Fidelity {
-    match arg {
-        FidelityArg::Paper => Fidelity::Paper,
-        FidelityArg::Fast => Fidelity::Fast,
-        FidelityArg::Photon => Fidelity::Photon,
-        FidelityArg::Auto => Fidelity::Auto,
-        FidelityArg::Noiseless => Fidelity::Noiseless,
-    }
-}
-
 /// Bad parameters exit 2; anything that failed while doing valid work exits 1.
 pub(crate) fn study_error(error: StudyError) -> CliError {
     match error {
@@ -222,7 +211,7 @@ pub fn run(args: &SweepArgs) -> Result<(), CliError> {
         scene: args.scene.clone(),
         ordering: args.ordering.clone(),
         averages: args.averages,
-        fidelity: fidelity(args.fidelity),
+        fidelity: Fidelity::from(args.fidelity),
         seed: args.seed,
         strip_images: args.strip,
         ..SweepSpec::new(kind, load_detector(&args.detector)?, from, to, args.steps)
