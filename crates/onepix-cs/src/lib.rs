@@ -5,8 +5,9 @@
 //! [`Method`]s:
 //!
 //! - `fwht`: the zero-filled inverse transform (Eq. 21), delegated to onepix-core;
-//! - `tikhonov`: denoised completion with a prior diagonal in the Walsh–Hadamard domain, closed
-//!   form per coefficient ([`tikhonov`]);
+//! - `tikhonov`: denoised completion (posterior mean) under a separable stationary image prior
+//!   `ρ^|i−j|` per axis, which fills unmeasured coefficients from the measured ones, by
+//!   preconditioned conjugate gradients ([`tikhonov`]);
 //! - `tv`: total-variation regularised least squares on the measured coefficients by monotone
 //!   FISTA with restart, two FWHTs per iteration ([`tv`]), with a noise-aware default `λ`.
 //!
@@ -151,7 +152,7 @@ pub enum Method {
     /// Zero-filled inverse FWHT.
     #[default]
     Fwht,
-    /// Denoised completion with the default power-law prior ([`Prior::default`]).
+    /// Denoised completion with the default separable Markov prior ([`Prior::default`]).
     Tikhonov,
     /// TV-regularised least squares; `lambda` in internal units, `None` for the noise-aware default.
     Tv {
@@ -175,7 +176,7 @@ impl Method {
 
     /// Whether the method iterates (reports meaningful iterations and convergence).
     pub fn is_iterative(&self) -> bool {
-        matches!(self, Method::Tv { .. })
+        matches!(self, Method::Tv { .. } | Method::Tikhonov)
     }
 }
 
@@ -345,13 +346,13 @@ pub struct Reconstruction {
     pub method: &'static str,
     /// The image, n² row-major, in onepix-core's reconstruction units.
     pub image: Vec<f64>,
-    /// Iterations run (0 for the closed-form methods).
+    /// Iterations run (conjugate-gradient iterations for `tikhonov`, 0 for `fwht`).
     pub iterations: usize,
     /// Relative (noise-weighted) residual on the measured coefficients.
     pub residual: f64,
     /// Wall-clock time of the reconstruction, in seconds.
     pub elapsed_s: f64,
-    /// Whether the method reached its tolerance (always true for the closed-form methods).
+    /// Whether the method reached its tolerance (always true for `fwht`).
     pub converged: bool,
     /// The regularisation weight used (internal units), `tv` only.
     pub lambda: Option<f64>,
@@ -416,11 +417,26 @@ pub fn reconstruct(
             Ok(done(method, zero_fill, 0, residual, true, None))
         }
         Method::Tikhonov => {
-            let mut c = tikhonov::coefficients(n, measured, &y, &sigma, &Prior::default())?;
+            let completion = tikhonov::complete(
+                n,
+                measured,
+                &y,
+                &sigma,
+                &Prior::default(),
+                budget.max_iterations,
+            )?;
+            let mut c = completion.coefficients;
             onepix_fwht::fwht_parallel(&mut c, threads)?;
             c.iter_mut().for_each(|v| *v *= inv_count);
             let residual = residual_of(&c)?;
-            Ok(done(method, c, 0, residual, true, None))
+            Ok(done(
+                method,
+                c,
+                completion.iterations,
+                residual,
+                completion.converged,
+                None,
+            ))
         }
         Method::Tv { lambda } => {
             let nf = n as f64;

@@ -146,6 +146,60 @@ fn tv_beats_zero_fill_at_ten_percent_on_piecewise_constant_scenes() {
 }
 
 #[test]
+fn tikhonov_completes_unmeasured_coefficients_at_ten_percent() {
+    let n = 64;
+    let order = Ordering::Sequency.indices(n).unwrap();
+    let m = pattern_count(n, 0.1).unwrap();
+    for (name, scene) in [("blocks", blocks(n)), ("strokes", strokes(n))] {
+        let (zero_fill, _) = psnr_at(&scene, n, 0.1, &Method::Fwht, None, None);
+        let (tikhonov, rec) = psnr_at(&scene, n, 0.1, &Method::Tikhonov, None, None);
+        let margin = tikhonov - zero_fill;
+        eprintln!(
+            "{name} 64² 10%: fwht {zero_fill:.2} dB, tikhonov {tikhonov:.2} dB (+{margin:.2} dB), {} CG iterations, {:.1} ms, converged {}",
+            rec.iterations,
+            rec.elapsed_s * 1e3,
+            rec.converged
+        );
+        assert!(rec.converged, "{name}: {rec:?}");
+        assert!(
+            margin >= 1.0,
+            "{name}: tikhonov {tikhonov:.2} vs zero-fill {zero_fill:.2} dB"
+        );
+        // The unmeasured coefficients are filled in (zero-fill leaves them 0).
+        let mut c = rec.image.clone();
+        onepix_fwht::fwht(&mut c).unwrap();
+        let filled = order[m..]
+            .iter()
+            .filter(|&&k| c[k as usize].abs() > 1e-6)
+            .count();
+        assert!(
+            filled * 2 > order.len() - m,
+            "{name}: {filled} of {} unmeasured coefficients non-zero",
+            order.len() - m
+        );
+    }
+}
+
+/// Timing of `tikhonov` at 10 % sequency sampling (`cargo test --release -- --ignored`).
+#[test]
+#[ignore]
+fn tikhonov_timing() {
+    for n in [64usize, 128, 256] {
+        for ratio in [0.1, 0.25] {
+            let scene = blocks(n);
+            let (fwht, _) = psnr_at(&scene, n, ratio, &Method::Fwht, None, None);
+            let (psnr, rec) = psnr_at(&scene, n, ratio, &Method::Tikhonov, None, None);
+            eprintln!(
+                "blocks {n}² {ratio}: fwht {fwht:.2} dB, tikhonov {psnr:.2} dB, {} CG iterations, {:.1} ms, converged {}",
+                rec.iterations,
+                rec.elapsed_s * 1e3,
+                rec.converged
+            );
+        }
+    }
+}
+
+#[test]
 fn with_noise_tikhonov_and_tv_beat_zero_fill() {
     let n = 64;
     let scene = blocks(n);
@@ -191,9 +245,8 @@ fn with_noise_tikhonov_and_tv_beat_zero_fill() {
         eprintln!(
             "σ_y = 0.01, ratio {ratio}: fwht {fwht:.2}, tikhonov {tikhonov:.2}, tv {tv:.2} dB"
         );
-        // The diagonal prior only denoises (its completion is the prior mean, 0): a clear gain
-        // where many noisy coefficients are measured, no loss otherwise.
-        let gain = if ratio == 1.0 { 1.0 } else { 0.0 };
+        // The correlated prior denoises and completes: a clear gain at both ratios.
+        let gain = 1.0;
         assert!(
             tikhonov >= fwht + gain,
             "ratio {ratio}: {tikhonov} vs {fwht}"
