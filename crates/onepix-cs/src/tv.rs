@@ -310,7 +310,7 @@ pub(crate) fn solve(
     })
 }
 
-/// Dual/primal step balance ρ of [`solve_primal_dual`] (best of 0.3, 1, 3 on the test scenes).
+/// Dual/primal step balance ρ of the Chambolle–Pock solver (best of 0.3, 1, 3 on the test scenes).
 pub const PRIMAL_DUAL_RHO: f64 = 0.3;
 
 /// The same problem by Chambolle–Pock's primal–dual algorithm (no inner loop).
