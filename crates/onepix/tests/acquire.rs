@@ -86,26 +86,35 @@ fn bad_config_exits_2_naming_the_field() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("source_power"));
 }
 
-#[test]
-fn kill_9_mid_run_leaves_an_interrupted_run_with_its_raw_samples() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("runs");
-    let config = dir.path().join("slow.toml");
-    // 32×32 differential at 1 ms per pattern, paced in real time: ≈2 s, in batches of 128.
+/// An `onepix acquire` child running a 32×32 differential plan at 1 ms per pattern, paced in
+/// real time (≈2 s, in batches of 128), into `dir/runs`.
+fn spawn_slow_acquire(
+    dir: &Path,
+    output: fn() -> Stdio,
+) -> (std::process::Child, std::path::PathBuf) {
+    let data = dir.join("runs");
+    let config = dir.join("slow.toml");
     std::fs::write(
         &config,
         "[plan]\nsize = 32\nexposure_s = 0.001\n[bench]\nreal_time = true\npattern_memory = 128\n",
     )
     .unwrap();
-    let mut child = onepix()
+    let child = onepix()
         .args(["acquire", "--config"])
         .arg(&config)
         .arg("--out")
         .arg(&data)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stdout(output())
+        .stderr(output())
         .spawn()
         .unwrap();
+    (child, data)
+}
+
+#[test]
+fn kill_9_mid_run_leaves_an_interrupted_run_with_its_raw_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, data) = spawn_slow_acquire(dir.path(), Stdio::null);
     // Wait until a few batches are on disk, then kill without warning.
     let started = Instant::now();
     let raw_len = |data: &Path| -> u64 {
@@ -208,22 +217,7 @@ fn devices_lists_without_failing_on_a_machine_without_hardware() {
 #[test]
 fn ctrl_c_stops_at_a_batch_boundary_and_keeps_a_valid_partial_run() {
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("runs");
-    let config = dir.path().join("slow.toml");
-    std::fs::write(
-        &config,
-        "[plan]\nsize = 32\nexposure_s = 0.001\n[bench]\nreal_time = true\npattern_memory = 128\n",
-    )
-    .unwrap();
-    let child = onepix()
-        .args(["acquire", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&data)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (child, data) = spawn_slow_acquire(dir.path(), Stdio::piped);
     let started = Instant::now();
     while !data.is_dir() || std::fs::read_dir(&data).unwrap().next().is_none() {
         assert!(started.elapsed() < Duration::from_secs(60));
