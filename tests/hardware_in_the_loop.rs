@@ -36,7 +36,7 @@ fn reference() -> (Vec<[f64; 2]>, Vec<f64>) {
         averages: 1,
     };
     let result = simulate(&config, &plan).unwrap();
-    (result.reference_measurements, result.reference)
+    (result.reference_measurements(), result.reference)
 }
 
 fn acquire(kit: EmulatedKit, store: &RunStore, options: EngineOptions) -> RunOutcome {

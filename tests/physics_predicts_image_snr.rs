@@ -24,7 +24,7 @@ fn run(power_w: f64, temperature_k: f64, seed: u64) -> (f64, f64) {
     };
     let result = simulate(&config, &plan).unwrap();
     let predicted =
-        predicted_differential_snr_db(&spec, temperature_k, &result.reference_measurements);
+        predicted_differential_snr_db(&spec, temperature_k, &result.reference_measurements());
     (result.snr_db, predicted)
 }
 

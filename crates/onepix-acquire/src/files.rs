@@ -87,6 +87,8 @@ impl Seek for AtomicFile {
 #[derive(Debug, Clone, Default)]
 pub struct Writer {
     faults: Option<Arc<dyn WriteFaults>>,
+    /// Skip the fsyncs (see [`Writer::reproducible`]).
+    no_sync: bool,
 }
 
 impl Writer {
@@ -95,10 +97,22 @@ impl Writer {
         Self::default()
     }
 
+    /// A writer for files that can be regenerated bit for bit (a simulation's outputs, given
+    /// its run.json and seed): still atomic — a reader sees the old file or the whole new one,
+    /// never a torn one — but not fsynced, so a power cut may lose them. Waiting for the disk
+    /// cost a simulated run more than the simulation; measured data keep [`Writer::new`].
+    pub fn reproducible() -> Self {
+        Self {
+            faults: None,
+            no_sync: true,
+        }
+    }
+
     /// A writer that consults `faults` before every write.
     pub fn with_faults(faults: Arc<dyn WriteFaults>) -> Self {
         Self {
             faults: Some(faults),
+            no_sync: false,
         }
     }
 
@@ -134,10 +148,14 @@ impl Writer {
                 .inner
                 .into_inner()
                 .map_err(|e| FileError::io(path, e.into_error()))?;
-            file.sync_all().map_err(|e| FileError::io(path, e))?;
+            if !self.no_sync {
+                file.sync_all().map_err(|e| FileError::io(path, e))?;
+            }
             drop(file);
             fs::rename(&tmp, path).map_err(|e| FileError::io(path, e))?;
-            sync_dir(dir);
+            if !self.no_sync {
+                sync_dir(dir);
+            }
             Ok(())
         })();
         if result.is_err() {
@@ -164,10 +182,10 @@ impl Writer {
 
     /// Write measurement rows `[I⁺, I⁻]` as an M×2 float64 `.npy`.
     pub fn measurements_npy(&self, path: &Path, rows: &[[f64; 2]]) -> Result<(), FileError> {
-        let flat: Vec<f64> = rows.iter().flatten().copied().collect();
-        let array = Array2::from_shape_vec((rows.len(), 2), flat)
+        // A view of the rows as they lie in memory: no 16-bytes-per-row copy.
+        let view = ArrayView2::from_shape((rows.len(), 2), rows.as_flattened())
             .map_err(|e| FileError::encode(path, e))?;
-        self.npy_f64(path, array.view())
+        self.npy_f64(path, view)
     }
 
     /// Write an N×N row-major image as a single-channel 32-bit float TIFF.
@@ -251,12 +269,23 @@ pub(crate) fn sync_dir(dir: &Path) {
 
 /// Autoscale an image to 8 bits: min → 0, max → 255 (a constant image is mid-grey, NaN → 0).
 pub fn autoscale_8bit(image: &[f64]) -> Vec<u8> {
-    let (lo, hi) = image
-        .iter()
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
-            (lo.min(v), hi.max(v))
-        });
+    // Non-finite values become NaN, which `min`/`max` skip: a branch-free fold in eight
+    // lanes that vectorises (the filtered fold it replaced was a tenth of `onepix simulate`).
+    let finite = |v: f64| if v.is_finite() { v } else { f64::NAN };
+    let (mut lo, mut hi) = ([f64::INFINITY; 8], [f64::NEG_INFINITY; 8]);
+    let chunks = image.chunks_exact(8);
+    for &v in chunks.remainder() {
+        lo[0] = lo[0].min(finite(v));
+        hi[0] = hi[0].max(finite(v));
+    }
+    for c in chunks {
+        for j in 0..8 {
+            lo[j] = lo[j].min(finite(c[j]));
+            hi[j] = hi[j].max(finite(c[j]));
+        }
+    }
+    let lo = lo.into_iter().fold(f64::INFINITY, f64::min);
+    let hi = hi.into_iter().fold(f64::NEG_INFINITY, f64::max);
     // No finite values leaves lo = +∞ > hi = −∞.
     if hi <= lo {
         return vec![128; image.len()];
@@ -265,11 +294,10 @@ pub fn autoscale_8bit(image: &[f64]) -> Vec<u8> {
     image
         .iter()
         .map(|&v| {
-            if v.is_finite() {
-                ((v - lo) * scale).round().clamp(0.0, 255.0) as u8
-            } else {
-                0
-            }
+            // x ∈ [0, 255]: adding ½ and truncating rounds half up, as `round` does for x ≥ 0,
+            // without a libm call per pixel; NaN (non-finite input) casts to 0.
+            let x = (finite(v) - lo) * scale;
+            (x.clamp(0.0, 255.0) + 0.5) as u8
         })
         .collect()
 }

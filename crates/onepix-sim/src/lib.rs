@@ -18,6 +18,7 @@ pub mod fidelity;
 mod mem;
 mod model;
 pub mod modulator;
+mod normals;
 mod rng;
 pub mod scene;
 pub mod simulate;

@@ -35,6 +35,12 @@ fn walsh_half(c0: [f64; 2], ck: [f64; 2], negative: bool) -> (f64, f64) {
 /// a (scaled) Poisson in `fast`; above it a Gaussian of the same mean and variance (skewness < 1 %).
 pub const FAST_GAUSSIAN_MIN_PHOTONS: f64 = 1e4;
 
+/// Samples per [`Model::fill`] call from which generation is split across threads.
+const PARALLEL_FILL_MIN: usize = 1 << 13;
+
+/// Scenes from which a bench gets worker threads.
+const PARALLEL_PIXELS_MIN: usize = 1 << 16;
+
 /// Largest pattern side the literal `paper` level accepts.
 pub const PAPER_MAX_SIZE: usize = 64;
 
@@ -79,6 +85,8 @@ pub(crate) struct Model {
     /// D₂ = fwht(on² − off²) (a separate vector: both are read in order for natural plans, and
     /// building an interleaved copy cost a 16 MB write at 1024²).
     pub diff_sq: Vec<f64>,
+    /// `Some(s)` when D₂ = s·D exactly ([`squared_weight_scale`]); `diff_sq` is then empty.
+    pub diff_sq_scale: Option<f64>,
     pub off_sum: f64,
     pub off_sq_sum: f64,
     /// The scene the weights come from (shared, not copied).
@@ -113,6 +121,8 @@ pub(crate) struct Model {
     pub normal_key: u64,
     pub drift_key: u64,
     pub threads: usize,
+    /// The bench's worker threads (large scenes on several cores only; see [`Model::join`]).
+    pub pool: Option<Arc<rayon_core::ThreadPool>>,
 }
 
 /// The measurements `Auto` resolves over: natural indices and how many polarities each has
@@ -122,9 +132,26 @@ pub(crate) struct PlanCodes<'a> {
     pub polarities: u32,
 }
 
-/// Write on − off to `d` and on² − off² to `d2` for scene values `o` (uniform illumination:
-/// on = fill·O, off = O/contrast, 0 without contrast), returning (Σ off, Σ off²) in index order.
+/// Write on − off to `d` and (when `d2` is not empty) on² − off² to `d2` for scene values `o`
+/// (uniform illumination: on = fill·O, off = O/contrast, 0 without contrast), returning
+/// (Σ off, Σ off²) in index order.
 fn uniform_diffs(
+    o: &[f64],
+    fill: f64,
+    contrast: Option<f64>,
+    d: &mut [f64],
+    d2: &mut [f64],
+) -> (f64, f64) {
+    if d2.is_empty() {
+        uniform_diffs_with::<false>(o, fill, contrast, d, &mut [])
+    } else {
+        uniform_diffs_with::<true>(o, fill, contrast, d, d2)
+    }
+}
+
+/// [`uniform_diffs`] with or without the squared weights (a loop each, so both stay tight).
+#[inline(always)]
+fn uniform_diffs_with<const SQUARES: bool>(
     o: &[f64],
     fill: f64,
     contrast: Option<f64>,
@@ -134,19 +161,23 @@ fn uniform_diffs(
     let on = |v: f64| if fill == 1.0 { v } else { fill * v };
     match contrast {
         None => {
-            for ((d, d2), &v) in d.iter_mut().zip(d2.iter_mut()).zip(o) {
+            for (i, (d, &v)) in d.iter_mut().zip(o).enumerate() {
                 let a = on(v);
                 *d = a;
-                *d2 = a * a;
+                if SQUARES {
+                    d2[i] = a * a;
+                }
             }
             (0.0, 0.0)
         }
         Some(c) => {
             let (mut s, mut s2) = (0.0, 0.0);
-            for ((d, d2), &v) in d.iter_mut().zip(d2.iter_mut()).zip(o) {
+            for (i, (d, &v)) in d.iter_mut().zip(o).enumerate() {
                 let (a, b) = (on(v), v / c);
                 *d = a - b;
-                *d2 = a * a - b * b;
+                if SQUARES {
+                    d2[i] = a * a - b * b;
+                }
                 s += b;
                 s2 += b * b;
             }
@@ -154,6 +185,187 @@ fn uniform_diffs(
         }
     }
 }
+
+/// s with on² − off² = s·(on − off) at every pixel, when the scene makes that exact: a binary
+/// scene (O ∈ {0, 1}, so O² = O) under uniform illumination, on − off = O·(fill − 1/c) and
+/// on² − off² = O·(fill² − 1/c²). D₂ is then s·D and needs neither its buffer nor its transform.
+fn squared_weight_scale(o: &[f64], fill: f64, contrast: Option<f64>) -> Option<f64> {
+    let inv_c = contrast.map_or(0.0, |c| 1.0 / c);
+    let s = fill + inv_c;
+    (fill - inv_c != 0.0 && s.is_finite() && o.iter().all(|&v| v == 0.0 || v == 1.0)).then_some(s)
+}
+
+/// The arithmetic of `fast` for Walsh halves, hoisted out of the model: what
+/// [`Model::sums`] and the Gaussian case of `Model::fast_value` compute, bit for bit, as plain
+/// loops that vectorise (compiled twice: baseline and AVX2).
+struct FastKernel<'a> {
+    d: &'a [f64],
+    d2: &'a [f64],
+    c0: f64,
+    c20: f64,
+    scale: Option<f64>,
+    off_sum: f64,
+    off_sq_sum: f64,
+    signal: f64,
+    background: f64,
+    dark: f64,
+    shot: f64,
+    gaussian: f64,
+    photons_per_weight: f64,
+    photon_var: f64,
+}
+
+impl FastKernel<'_> {
+    /// `(A, A₂)` of Walsh code `code` (as [`Model::sums`]).
+    #[inline(always)]
+    fn sums(&self, code: u32) -> (f64, f64) {
+        // Clamped, so the look-ups need no bounds check (codes are validated at load).
+        let k = ((code >> 1) as usize).min(self.d.len() - 1);
+        let negative = code & 1 == 1;
+        // c₀ + (−c_k) is bit-identical to c₀ − c_k.
+        let ck = if negative { -self.d[k] } else { self.d[k] };
+        let dk = 0.5 * (self.c0 + ck);
+        let d2k = match self.scale {
+            Some(s) => s * dk,
+            None => {
+                let k2 = k.min(self.d2.len() - 1);
+                let c2k = if negative { -self.d2[k2] } else { self.d2[k2] };
+                0.5 * (self.c20 + c2k)
+            }
+        };
+        (
+            (self.off_sum + dk).max(0.0),
+            (self.off_sq_sum + d2k).max(0.0),
+        )
+    }
+
+    /// ±D_k and ±D₂_k of every code into `ck`, `c2k` (the look-ups apart, in a loop of
+    /// independent loads: in a scattered order each is a cache miss, and so many are in flight
+    /// at once), then the Gaussian-case value of every code into `values` in a branch-free loop
+    /// that vectorises; returns whether a measurement is dim enough to need the scaled-Poisson
+    /// case instead.
+    #[inline(always)]
+    fn values_with(&self, codes: &[u32], normals: &[f64], scratch: &mut Scratch) -> bool {
+        let len = codes.len();
+        let (ck, c2k, values) = (
+            &mut scratch.ck[..len],
+            &mut scratch.c2k[..len],
+            &mut scratch.values[..len],
+        );
+        signed_lookups(self.d, codes, ck);
+        if self.scale.is_none() {
+            signed_lookups(self.d2, codes, c2k);
+        }
+        let (c0, c20, scale) = (self.c0, self.c20, self.scale.unwrap_or(0.0));
+        let separate = self.scale.is_none();
+        let mut dim = false;
+        for (((v, &ck), &c2k), &z) in values.iter_mut().zip(&*ck).zip(&*c2k).zip(normals) {
+            let dk = 0.5 * (c0 + ck);
+            let d2k = if separate {
+                0.5 * (c20 + c2k)
+            } else {
+                scale * dk
+            };
+            let a = (self.off_sum + dk).max(0.0);
+            let a2 = (self.off_sq_sum + d2k).max(0.0);
+            let mean = self.signal * a + self.background + self.dark;
+            let var = self.shot * mean + self.gaussian + self.photon_var * a2;
+            dim |= !(self.photons_per_weight * a >= FAST_GAUSSIAN_MIN_PHOTONS || a2 <= 0.0);
+            *v = mean + var.sqrt() * z;
+        }
+        dim
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn values_avx2(&self, codes: &[u32], normals: &[f64], scratch: &mut Scratch) -> bool {
+        self.values_with(codes, normals, scratch)
+    }
+
+    /// [`Self::values_with`] on the widest vector unit present. No fused multiply-adds are
+    /// enabled, so every path rounds alike.
+    fn values(&self, codes: &[u32], normals: &[f64], scratch: &mut Scratch) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            #[allow(unsafe_code)]
+            return unsafe { self.values_avx2(codes, normals, scratch) };
+        }
+        self.values_with(codes, normals, scratch)
+    }
+}
+
+/// `out[i]` = ±`table[codes[i] >> 1]`, negative for odd codes (a negative Walsh half).
+///
+/// The sign is an XOR of the sign bit — bit-identical to negation, and branch-free. Indices
+/// are clamped to the table (codes are validated at load, so the clamp never changes a value;
+/// it makes every look-up provably in bounds, for the vector gathers too).
+#[inline(always)]
+fn signed_lookups(table: &[f64], codes: &[u32], out: &mut [f64]) {
+    let Some(last) = table.len().checked_sub(1) else {
+        out.fill(0.0);
+        return;
+    };
+    #[cfg(target_arch = "x86_64")]
+    if let Ok(last32) = i32::try_from(last) {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present (checked above); `last32` is the table's last index.
+            #[allow(unsafe_code)]
+            let done = unsafe { signed_lookups_avx2(table, last32, codes, out) };
+            codes_tail(table, last, &codes[done..], &mut out[done..]);
+            return;
+        }
+    }
+    codes_tail(table, last, codes, out);
+}
+
+/// The scalar [`signed_lookups`].
+#[inline(always)]
+fn codes_tail(table: &[f64], last: usize, codes: &[u32], out: &mut [f64]) {
+    for (c, &code) in out.iter_mut().zip(codes) {
+        let v = table[((code >> 1) as usize).min(last)];
+        *c = f64::from_bits(v.to_bits() ^ (u64::from(code & 1) << 63));
+    }
+}
+
+/// [`signed_lookups`] four at a time with AVX2 gathers; returns how many it did (a multiple
+/// of four; the caller does the rest).
+///
+/// # Safety
+/// The CPU must support AVX2, and `last` must be `table.len() − 1`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+unsafe fn signed_lookups_avx2(table: &[f64], last: i32, codes: &[u32], out: &mut [f64]) -> usize {
+    use std::arch::x86_64::*;
+    let len = codes.len().min(out.len()) / 4 * 4;
+    let limit = _mm_set1_epi32(last);
+    let one = _mm_set1_epi32(1);
+    for (c4, o4) in codes[..len]
+        .chunks_exact(4)
+        .zip(out[..len].chunks_exact_mut(4))
+    {
+        // SAFETY (all pointer uses below): `c4` and `o4` hold exactly four elements, and every
+        // gathered index is clamped to `last`, inside `table`.
+        let c = _mm_loadu_si128(c4.as_ptr().cast());
+        let k = _mm_min_epu32(_mm_srli_epi32::<1>(c), limit);
+        let v = _mm256_i32gather_pd::<8>(table.as_ptr(), k);
+        let sign = _mm256_slli_epi64::<63>(_mm256_cvtepu32_epi64(_mm_and_si128(c, one)));
+        let signed = _mm256_xor_pd(v, _mm256_castsi256_pd(sign));
+        _mm256_storeu_pd(o4.as_mut_ptr(), signed);
+    }
+    len
+}
+
+/// Per-chunk buffers of [`FastKernel::values`].
+struct Scratch {
+    ck: [f64; FAST_CHUNK],
+    c2k: [f64; FAST_CHUNK],
+    values: [f64; FAST_CHUNK],
+}
+
+/// Measurements per [`FastKernel::values`] call: its buffers stay in L1.
+const FAST_CHUNK: usize = 512;
 
 impl Model {
     /// Precompute the physics for `config` (validated by the caller); `Auto` resolves over
@@ -167,29 +379,56 @@ impl Model {
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
             .min(4);
+        // Small scenes run on the calling thread: their work is shorter than a thread start.
+        let pool = (pixels >= PARALLEL_PIXELS_MIN && threads > 1)
+            .then(|| {
+                rayon_core::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("onepix-sim-{i}"))
+                    .build()
+                    .ok()
+            })
+            .flatten()
+            .map(Arc::new);
+        let join = |a: &mut (dyn FnMut() + Send), b: &mut (dyn FnMut() + Send)| match &pool {
+            Some(p) => {
+                p.join(a, b);
+            }
+            None => {
+                a();
+                b();
+            }
+        };
         let weights = OnceLock::new();
+        let diff_sq_scale = config
+            .extras
+            .uniform_weights()
+            .and_then(|(fill, contrast)| {
+                squared_weight_scale(config.scene.transmittance(), fill, contrast)
+            });
         // Zeroed allocations are lazily mapped: the threads below touch their halves first.
         let mut diff = vec![0.0; pixels];
-        let mut diff_sq = vec![0.0; pixels];
+        let mut diff_sq = if diff_sq_scale.is_some() {
+            Vec::new()
+        } else {
+            vec![0.0; pixels]
+        };
         crate::mem::advise_huge_pages(&mut diff);
         crate::mem::advise_huge_pages(&mut diff_sq);
         let (off_sum, off_sq_sum);
         if let Some((fill, contrast)) = config.extras.uniform_weights() {
             let o = config.scene.transmittance();
-            if pixels >= 1 << 16 && threads > 1 {
-                let half = pixels / 2;
-                let (d_a, d_b) = diff.split_at_mut(half);
-                let (d2_a, d2_b) = diff_sq.split_at_mut(half);
-                let ((s_a, s2_a), (s_b, s2_b)) = std::thread::scope(|sc| {
-                    let h = sc.spawn(|| uniform_diffs(&o[half..], fill, contrast, d_b, d2_b));
-                    let a = uniform_diffs(&o[..half], fill, contrast, d_a, d2_a);
-                    (a, h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-                });
-                off_sum = s_a + s_b;
-                off_sq_sum = s2_a + s2_b;
-            } else {
-                (off_sum, off_sq_sum) = uniform_diffs(o, fill, contrast, &mut diff, &mut diff_sq);
-            }
+            let half = if pool.is_some() { pixels / 2 } else { 0 };
+            let (d_a, d_b) = diff.split_at_mut(half);
+            let half_sq = half.min(diff_sq.len());
+            let (d2_a, d2_b) = diff_sq.split_at_mut(half_sq);
+            let (mut sums_a, mut sums_b) = ((0.0, 0.0), (0.0, 0.0));
+            join(
+                &mut || sums_a = uniform_diffs(&o[..half], fill, contrast, d_a, d2_a),
+                &mut || sums_b = uniform_diffs(&o[half..], fill, contrast, d_b, d2_b),
+            );
+            off_sum = sums_a.0 + sums_b.0;
+            off_sq_sum = sums_a.1 + sums_b.1;
         } else {
             let w = config.extras.optical_weights(&config.scene);
             if w.on.len() != pixels || w.off.len() != pixels {
@@ -209,18 +448,17 @@ impl Model {
             off_sq_sum = w.off.iter().map(|v| v * v).sum();
             let _ = weights.set(w);
         }
-        if pixels >= 1 << 16 && threads > 1 {
+        if diff_sq.is_empty() {
+            let workers = if pool.is_some() { threads } else { 1 };
+            onepix_fwht::fwht_parallel(&mut diff, workers)?;
+        } else {
             // Two independent transforms: one per thread beats two 2-thread transforms in turn.
-            let (a, b) = std::thread::scope(|sc| {
-                let h = sc.spawn(|| onepix_fwht::fwht(&mut diff_sq));
-                let a = onepix_fwht::fwht(&mut diff);
-                (a, h.join())
+            let (mut a, mut b) = (Ok(()), Ok(()));
+            join(&mut || a = onepix_fwht::fwht(&mut diff), &mut || {
+                b = onepix_fwht::fwht(&mut diff_sq)
             });
             a?;
-            b.unwrap_or_else(|p| std::panic::resume_unwind(p))?;
-        } else {
-            onepix_fwht::fwht(&mut diff)?;
-            onepix_fwht::fwht(&mut diff_sq)?;
+            b?;
         }
 
         let det = &config.detector;
@@ -241,6 +479,7 @@ impl Model {
             fidelity: config.fidelity,
             diff,
             diff_sq,
+            diff_sq_scale,
             off_sum,
             off_sq_sum,
             scene: config.scene.clone(),
@@ -264,6 +503,7 @@ impl Model {
             normal_key: stream_key(config.seed, PURPOSE_NORMALS),
             drift_key: stream_key(config.seed, PURPOSE_DRIFT),
             threads,
+            pool,
         };
         if model.fidelity == Fidelity::Auto {
             model.fidelity = match measurements {
@@ -282,6 +522,58 @@ impl Model {
             });
         }
         Ok(model)
+    }
+
+    /// Threads for a transform of `len` values: all of the bench's when it has a pool.
+    pub fn threads_for(&self, len: usize) -> usize {
+        if self.pool.is_some() && len >= PARALLEL_PIXELS_MIN {
+            self.threads
+        } else {
+            1
+        }
+    }
+
+    /// Run `a` and `b` at once on the bench's threads and return both results, or in turn
+    /// without a pool.
+    ///
+    /// Called from inside the pool (`simulate` runs there), this is a work-stealing join: the
+    /// caller starts `a` and takes `b` back itself unless the other thread already has — it
+    /// never sleeps waiting for a thread to wake, which on a virtual machine costs tens of
+    /// microseconds per hand-over, a hundred times per simulation.
+    pub fn join<A, B, RA, RB>(&self, a: A, b: B) -> (RA, RB)
+    where
+        A: FnOnce() -> RA + Send,
+        B: FnOnce() -> RB + Send,
+        RA: Send,
+        RB: Send,
+    {
+        match &self.pool {
+            Some(pool) => pool.join(a, b),
+            None => (a(), b()),
+        }
+    }
+
+    /// Write on − off of pixels `from..from + out.len()` to `out`: the weights D is the
+    /// transform of, so a full-sampling noiseless reconstruction is these values scaled.
+    #[inline(always)]
+    pub fn weight_diff(&self, from: usize, out: &mut [f64]) {
+        let to = from + out.len();
+        match self.extras.uniform_weights() {
+            Some((fill, contrast)) => {
+                let o = &self.scene.transmittance()[from..to];
+                let on = |v: f64| if fill == 1.0 { v } else { fill * v };
+                match contrast {
+                    None => out.iter_mut().zip(o).for_each(|(d, &v)| *d = on(v)),
+                    Some(c) => out.iter_mut().zip(o).for_each(|(d, &v)| *d = on(v) - v / c),
+                }
+            }
+            None => {
+                let w = self.weights();
+                for ((d, a), b) in out.iter_mut().zip(&w.on[from..to]).zip(&w.off[from..to]) {
+                    *d = a - b;
+                }
+            }
+        }
     }
 
     /// The per-pixel on/off weights (computed on first use).
@@ -344,11 +636,18 @@ impl Model {
             (m.sum_diff, m.sum_diff_sq)
         } else {
             let k = (code >> 1) as usize;
-            walsh_half(
-                [self.diff[0], self.diff_sq[0]],
-                [self.diff[k], self.diff_sq[k]],
-                code & 1 == 1,
-            )
+            match self.diff_sq_scale {
+                Some(s) => {
+                    let (d, _) =
+                        walsh_half([self.diff[0], 0.0], [self.diff[k], 0.0], code & 1 == 1);
+                    (d, s * d)
+                }
+                None => walsh_half(
+                    [self.diff[0], self.diff_sq[0]],
+                    [self.diff[k], self.diff_sq[k]],
+                    code & 1 == 1,
+                ),
+            }
         };
         // Rounding in the transform can leave −1e-16 where the exact sum is 0.
         ((self.off_sum + d).max(0.0), (self.off_sq_sum + d2).max(0.0))
@@ -420,36 +719,36 @@ impl Model {
         // The detector relies on every element of `out` being written.
         assert_eq!(codes.len(), out.len(), "one code per sample slot");
         let len = codes.len();
-        let threads = if len >= 1 << 15 { self.threads } else { 1 };
-        if threads <= 1 {
+        if len < PARALLEL_FILL_MIN || self.pool.is_none() {
             self.fill_serial(loaded, codes, seq0, counter0, factors, out);
             return;
         }
-        // Split at counters that start a normal block, so no thread discards draws.
-        let chunk = len.div_ceil(threads) as u64;
-        let mut bounds = vec![0usize];
-        for t in 1..threads as u64 {
-            let at = (counter0 + t * chunk).div_ceil(BLOCK_LEN) * BLOCK_LEN - counter0;
-            bounds.push((at as usize).clamp(*bounds.last().unwrap_or(&0), len));
-        }
-        bounds.push(len);
-        std::thread::scope(|s| {
-            let (mut codes, mut out) = (codes, out);
-            for w in bounds.windows(2) {
-                let (from, to) = (w[0], w[1]);
-                let (c, rest_c) = codes.split_at(to - from);
-                let (o, rest_o) = std::mem::take(&mut out).split_at_mut(to - from);
-                (codes, out) = (rest_c, rest_o);
-                let f = factors.map(|f| &f[from..to]);
-                let off = from as u64;
-                if to == len {
-                    // The last piece on this thread: one spawn fewer.
-                    self.fill_serial(loaded, c, seq0 + off, counter0 + off, f, o);
-                } else {
-                    s.spawn(move || self.fill_serial(loaded, c, seq0 + off, counter0 + off, f, o));
-                }
+        // Halves split at a counter that starts a normal block, so neither discards draws.
+        let at = ((counter0 + len as u64 / 2).div_ceil(BLOCK_LEN) * BLOCK_LEN - counter0) as usize;
+        let at = at.min(len);
+        let (codes_a, codes_b) = codes.split_at(at);
+        let (out_a, out_b) = out.split_at_mut(at);
+        let (factors_a, factors_b) = match factors {
+            Some(f) => {
+                let (a, b) = f.split_at(at);
+                (Some(a), Some(b))
             }
-        });
+            None => (None, None),
+        };
+        let off = at as u64;
+        self.join(
+            || self.fill_serial(loaded, codes_a, seq0, counter0, factors_a, out_a),
+            || {
+                self.fill_serial(
+                    loaded,
+                    codes_b,
+                    seq0 + off,
+                    counter0 + off,
+                    factors_b,
+                    out_b,
+                )
+            },
+        );
     }
 
     fn fill_serial(
@@ -550,42 +849,52 @@ impl Model {
         counter0: u64,
         out: &mut [MaybeUninit<Sample>],
     ) {
-        const CHUNK: usize = 256;
-        let (d, d2) = (&self.diff[..], &self.diff_sq[..]);
-        let (c0, c20) = (d[0], d2[0]);
+        let kernel = FastKernel {
+            d: &self.diff,
+            d2: &self.diff_sq,
+            c0: self.diff[0],
+            c20: self.diff_sq.first().copied().unwrap_or(0.0),
+            scale: self.diff_sq_scale,
+            off_sum: self.off_sum,
+            off_sq_sum: self.off_sq_sum,
+            signal: self.signal_a_per_weight,
+            background: self.background_a,
+            dark: self.dark_a,
+            shot: self.shot_a2_per_a,
+            gaussian: self.gaussian_var_a2,
+            photons_per_weight: self.photons_per_weight,
+            photon_var: self.photon_var_a2_per_weight2,
+        };
         let mut z = BlockNormals::new(self.normal_key, counter0);
-        let mut normals = [0.0f64; CHUNK];
-        let mut coefs = [[0.0f64; 2]; CHUNK];
-        for (j, (codes, out)) in codes.chunks(CHUNK).zip(out.chunks_mut(CHUNK)).enumerate() {
-            // The coefficient look-ups first, in a loop of independent loads: in a scattered
-            // order (sequency, cake-cutting) each is a cache miss, and this way many are in
-            // flight at once instead of one per long iteration.
-            let coefs = &mut coefs[..codes.len()];
-            for (c, &code) in coefs.iter_mut().zip(codes) {
-                let k = (code >> 1) as usize;
-                *c = [d[k], d2[k]];
-            }
-            // The normals next, in their own loop, so the generator's and the arithmetic's
-            // dependency chains do not share one long loop body.
+        let mut normals = [0.0f64; FAST_CHUNK];
+        let mut scratch = Scratch {
+            ck: [0.0; FAST_CHUNK],
+            c2k: [0.0; FAST_CHUNK],
+            values: [0.0; FAST_CHUNK],
+        };
+        for (j, (codes, out)) in codes
+            .chunks(FAST_CHUNK)
+            .zip(out.chunks_mut(FAST_CHUNK))
+            .enumerate()
+        {
             let normals = &mut normals[..codes.len()];
-            for x in normals.iter_mut() {
-                *x = z.next();
+            z.fill(normals);
+            let base = (j * FAST_CHUNK) as u64;
+            let dim = kernel.values(codes, normals, &mut scratch);
+            let values = &mut scratch.values[..codes.len()];
+            if dim {
+                // Dim measurements (the scaled-Poisson case of `fast_value`) the general way.
+                for (i, ((v, &code), &zi)) in
+                    values.iter_mut().zip(codes).zip(&*normals).enumerate()
+                {
+                    let (a, a2) = kernel.sums(code);
+                    *v = self.fast_value(a, a2, 1.0, zi, counter0 + base + i as u64);
+                }
             }
-            let base = (j * CHUNK) as u64;
-            for (i, (((&code, slot), &zi), &ck)) in codes
-                .iter()
-                .zip(out.iter_mut())
-                .zip(&*normals)
-                .zip(&*coefs)
-                .enumerate()
-            {
-                let (dk, d2k) = walsh_half([c0, c20], ck, code & 1 == 1);
-                let a = (self.off_sum + dk).max(0.0);
-                let a2 = (self.off_sq_sum + d2k).max(0.0);
-                let i = base + i as u64;
+            for (i, (slot, &value)) in out.iter_mut().zip(&*values).enumerate() {
                 slot.write(Sample {
-                    sequence: seq0 + i,
-                    value: self.fast_value(a, a2, 1.0, zi, counter0 + i),
+                    sequence: seq0 + base + i as u64,
+                    value,
                 });
             }
         }
@@ -659,5 +968,73 @@ impl Model {
             + sigma_d * normal(rng)
             + self.thermal_a * normal(rng)
             + self.electronics_a * normal(rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::test_util::*;
+
+    #[test]
+    fn signed_lookups_match_the_scalar_path_bit_for_bit() {
+        let table: Vec<f64> = (0..1000).map(|i| (i as f64 - 333.5) * 1.25e-3).collect();
+        // Every index twice (both polarities), scattered, in lengths that are not multiples of 4.
+        let codes: Vec<u32> = (0..2003u32)
+            .map(|i| i.wrapping_mul(2_654_435_761) % 2000)
+            .collect();
+        for len in [0, 1, 3, 4, 5, 17, 2003] {
+            let mut fast = vec![f64::NAN; len];
+            let mut plain = vec![f64::NAN; len];
+            signed_lookups(&table, &codes[..len], &mut fast);
+            codes_tail(&table, table.len() - 1, &codes[..len], &mut plain);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&plain), "len {len}");
+            for (&c, &v) in codes[..len].iter().zip(&fast) {
+                let t = table[(c >> 1) as usize];
+                assert_eq!(v, if c & 1 == 1 { -t } else { t });
+            }
+        }
+    }
+
+    #[test]
+    fn a_binary_scene_reads_its_squared_weights_off_the_transform() {
+        let n = 32;
+        for contrast in [None, Some(200.0)] {
+            // The logo thresholded: a binary mask (the phantom's anti-aliased edges are gray).
+            let logo = Scene::phantom("logo", n).unwrap();
+            let mask = logo
+                .transmittance()
+                .iter()
+                .map(|&v| f64::from(u8::from(v >= 0.5)));
+            let mut c = config(Scene::new(n, mask.collect()).unwrap());
+            c.extras.dmd_contrast = contrast;
+            c.extras.fill_factor = Some(0.9);
+            let model = Model::new(&c, None).unwrap();
+            assert!(model.diff_sq_scale.is_some() && model.diff_sq.is_empty());
+            // D₂ the long way: the transform of on² − off².
+            let w = c.extras.optical_weights(&c.scene);
+            let mut d2: Vec<f64> =
+                w.on.iter()
+                    .zip(&w.off)
+                    .map(|(a, b)| a * a - b * b)
+                    .collect();
+            onepix_fwht::fwht(&mut d2).unwrap();
+            let off_sq: f64 = w.off.iter().map(|v| v * v).sum();
+            let empty = Loaded::default();
+            for code in 0..(2 * n * n) as u32 {
+                let k = (code >> 1) as usize;
+                let dk = if code & 1 == 1 { -d2[k] } else { d2[k] };
+                let expected = (off_sq + 0.5 * (d2[0] + dk)).max(0.0);
+                let (_, a2) = model.sums(code, &empty);
+                assert!(
+                    (a2 - expected).abs() <= 1e-12 * d2[0].abs(),
+                    "{contrast:?} code {code}: {a2} vs {expected}"
+                );
+            }
+        }
+        // A gray scene (the phantom's soft edges are enough) keeps its own D₂.
+        let model = Model::new(&config(Scene::phantom("logo", n).unwrap()), None).unwrap();
+        assert!(model.diff_sq_scale.is_none() && model.diff_sq.len() == n * n);
     }
 }

@@ -13,6 +13,28 @@ use std::time::Instant;
 /// Device name used in errors.
 const DEVICE: &str = "simulated DMD";
 
+/// Batches from which compiling patterns is split across the bench's threads.
+const PARALLEL_COMPILE_MIN: usize = 1 << 40;
+
+/// Walsh code `index << 1 | negative` of each pattern into `codes`; returns whether any
+/// pattern is a mask or out of range (those codes are left meaningless).
+fn walsh_codes(patterns: &[Pattern], count: u32, codes: &mut [u32]) -> bool {
+    let mut slow = false;
+    for (code, p) in codes.iter_mut().zip(patterns) {
+        *code = match p {
+            Pattern::Walsh { index, polarity } => {
+                slow |= *index >= count;
+                index << 1 | u32::from(*polarity == Polarity::Negative)
+            }
+            Pattern::Mask(_) => {
+                slow = true;
+                0
+            }
+        };
+    }
+    slow
+}
+
 /// The simulated DMD half of an [`crate::OpticalBench`] pair. Its mirror array is the scene's
 /// N×N grid (one mirror per macro-pixel).
 #[derive(Debug)]
@@ -75,20 +97,22 @@ impl SimulatedModulator {
             ));
         }
         let count = (n * n) as u32;
-        // The common case in one tight pass: valid Walsh halves only. Anything else (a mask, an
-        // index out of range) marks the batch for the checking pass below.
-        const SLOW: u32 = u32::MAX;
-        let codes: Vec<u32> = batch
-            .patterns
-            .iter()
-            .map(|p| match p {
-                Pattern::Walsh { index, polarity } if *index < count => {
-                    index << 1 | u32::from(*polarity == Polarity::Negative)
-                }
-                _ => SLOW,
-            })
-            .collect();
-        if !codes.contains(&SLOW) {
+        // The common batch (Walsh halves only, all in range) in one branch-free pass, split
+        // across the bench's threads; anything else takes the checking pass below.
+        let patterns = &batch.patterns[..];
+        let mut codes = vec![0u32; patterns.len()];
+        let half = if patterns.len() >= PARALLEL_COMPILE_MIN {
+            patterns.len() / 2
+        } else {
+            0
+        };
+        let (codes_a, codes_b) = codes.split_at_mut(half);
+        let (mut slow_a, mut slow_b) = (false, false);
+        model.join(
+            || slow_a = walsh_codes(&patterns[..half], count, codes_a),
+            || slow_b = walsh_codes(&patterns[half..], count, codes_b),
+        );
+        if !(slow_a || slow_b) {
             return Ok(Loaded {
                 codes,
                 masks: Vec::new(),

@@ -5,30 +5,24 @@
 //! bytes. Two kinds of stream:
 //! - [`BlockNormals`]: the one standard normal every measurement of `fast` (and the Step-7 normal
 //!   of `photon`) needs. Measurement counters are grouped in aligned blocks of [`BLOCK_LEN`]; each
-//!   block is one Xoshiro256++ stream keyed by (seed, block), and normal `c` is the `c mod
-//!   BLOCK_LEN`-th draw of its block's stream. Seeding costs once per block instead of once per
-//!   draw; a read starting inside a block discards the draws before it.
+//!   block is 8 interleaved lanes of Xoshiro256++ streams keyed by (seed, block, lane) feeding a
+//!   SIMD ziggurat (`normals.rs`), and normal `c` depends only on (seed, `c`), never on the CPU
+//!   path. Seeding costs once per block instead of once per draw; a read starting inside a block
+//!   draws and discards the normals before it (about 1 ns each).
 //! - [`measurement_rng`]: a SplitMix64 stream per (seed, measurement counter), for draws whose
 //!   count varies with the measurement (Poisson, the paper's photon matrix, drift).
 
+use crate::normals::{self, mix64};
 use rand::Rng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
-use rand_xoshiro::{SplitMix64, Xoshiro256PlusPlus};
+use rand_xoshiro::SplitMix64;
 
 /// Largest mean drawn with `rand_distr`'s exact Poisson sampler; above it a rounded normal is used.
 ///
 /// At λ = 10¹⁵ the Poisson skewness is 3·10⁻⁸, so no simulation can tell the normal from the
 /// Poisson there, and above 2⁵³ ≈ 9·10¹⁵ an f64 cannot even hold every integer count.
 pub const POISSON_EXACT_MAX: f64 = 1e15;
-
-/// The 64-bit finaliser of SplitMix64 / MurmurHash3: a bijective bit mixer.
-#[inline]
-fn mix64(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
 
 /// A per-stream key derived from the user's seed (separate keys for separate purposes).
 #[inline]
@@ -50,44 +44,29 @@ pub fn measurement_rng(key: u64, counter: u64) -> SplitMix64 {
 /// Measurement counters per [`BlockNormals`] stream.
 pub const BLOCK_LEN: u64 = 4096;
 
+// The generator's block is this one.
+const _: () = assert!(normals::BLOCK as u64 == BLOCK_LEN);
+
 /// The standard normals of consecutive measurement counters, one per counter (see the module doc).
 #[derive(Debug, Clone)]
-pub struct BlockNormals {
-    key: u64,
-    /// Counter of the next normal.
-    counter: u64,
-    rng: Xoshiro256PlusPlus,
-}
+pub struct BlockNormals(normals::Stream);
 
 impl BlockNormals {
     /// The normals from measurement `counter` on, under `key`.
     pub fn new(key: u64, counter: u64) -> Self {
-        let mut s = Self {
-            key,
-            counter,
-            rng: Self::block_rng(key, counter / BLOCK_LEN),
-        };
-        // Starting inside a block: skip the draws of the earlier counters of that block.
-        for _ in 0..counter % BLOCK_LEN {
-            let _: f64 = StandardNormal.sample(&mut s.rng);
-        }
-        s
-    }
-
-    fn block_rng(key: u64, block: u64) -> Xoshiro256PlusPlus {
-        Xoshiro256PlusPlus::seed_from_u64(mix64(
-            key ^ mix64(block.wrapping_add(0x4f1b_bcdc_bfa5_3e0b)),
-        ))
+        Self(normals::Stream::new(key, counter))
     }
 
     /// The normal of the next counter.
     #[inline(always)]
     pub fn next(&mut self) -> f64 {
-        if self.counter.is_multiple_of(BLOCK_LEN) {
-            self.rng = Self::block_rng(self.key, self.counter / BLOCK_LEN);
-        }
-        self.counter += 1;
-        StandardNormal.sample(&mut self.rng)
+        self.0.next()
+    }
+
+    /// The normals of the next `out.len()` counters: the values of that many [`Self::next`].
+    #[inline]
+    pub fn fill(&mut self, out: &mut [f64]) {
+        self.0.fill(out)
     }
 }
 
@@ -221,6 +200,52 @@ mod tests {
             / (n - 1.0);
         assert!(mean.abs() < 5.0 / n.sqrt(), "{mean}");
         assert!((var - 1.0).abs() < 5.0 * (2.0 / n).sqrt(), "{var}");
+    }
+
+    #[test]
+    fn block_normals_from_any_start_match_a_read_from_zero_and_fill_equals_next() {
+        let key = stream_key(11, 1);
+        let n = 5 * BLOCK_LEN as usize + 77;
+        let mut all = BlockNormals::new(key, 0);
+        let reference: Vec<f64> = (0..n).map(|_| all.next()).collect();
+        let mut filled = vec![0.0; n];
+        BlockNormals::new(key, 0).fill(&mut filled);
+        assert!(filled
+            .iter()
+            .zip(&reference)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        let b = BLOCK_LEN as usize;
+        for start in [0, 1, 7, 8, 9, b - 1, b, b + 1, 3 * b + 5, 4 * b + 4095] {
+            let mut by_next = BlockNormals::new(key, start as u64);
+            let mut by_fill = BlockNormals::new(key, start as u64);
+            let mut rest = vec![0.0; n - start];
+            // Uneven fill pieces, crossing block boundaries.
+            let mut at = 0;
+            for len in [3usize, 4096, 1, 8000, 17].into_iter().cycle() {
+                let len = len.min(rest.len() - at);
+                by_fill.fill(&mut rest[at..at + len]);
+                at += len;
+                if at == rest.len() {
+                    break;
+                }
+            }
+            for (k, z) in rest.iter().enumerate() {
+                let c = start + k;
+                assert_eq!(
+                    z.to_bits(),
+                    reference[c].to_bits(),
+                    "fill start {start} c {c}"
+                );
+                assert_eq!(
+                    by_next.next().to_bits(),
+                    reference[c].to_bits(),
+                    "next start {start} c {c}"
+                );
+            }
+        }
+        // A far counter (top of the range) works without overflow.
+        let mut far = BlockNormals::new(key, u64::MAX - 3);
+        assert!((0..3).map(|_| far.next()).all(f64::is_finite));
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! noiseless reference and compares them.
 
 use crate::model::{Loaded, Model, PlanCodes};
-use crate::{BenchConfig, Fidelity, OpticalBench, SimError};
+use crate::{BenchConfig, Fidelity, OpticalBench, SimError, SimulatedModulator};
 use onepix_core::ordering::{pattern_count, Ordering};
 use onepix_core::reconstruct::{normalised_signal, reconstruct_into, Capture};
 use onepix_core::{
@@ -44,14 +44,15 @@ impl SimulationPlan {
 }
 
 /// Everything a simulated acquisition produced.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SimulationResult {
     /// The M acquired natural indices, in acquisition order.
     pub order: Vec<u32>,
     /// `[I⁺, I⁻]` per acquired pattern in amperes, averaged over repeats (I⁻ is NaN single-ended).
     pub measurements: Vec<[f64; 2]>,
-    /// The noiseless mean currents of the same measurements (no read-out, no drift).
-    pub reference_measurements: Vec<[f64; 2]>,
+    /// The noiseless mean currents of the same measurements, kept in the form they were
+    /// computed from ([`SimulationResult::reference_measurements`] lists them).
+    reference_rows: ReferenceRows,
     /// The reconstructed image, N×N row-major.
     pub image: Vec<f64>,
     /// The reconstruction of the noiseless measurements.
@@ -68,6 +69,85 @@ pub struct SimulationResult {
     pub patterns_projected: usize,
     /// Wall-clock time of the whole simulation, in seconds.
     pub elapsed_s: f64,
+}
+
+impl SimulationResult {
+    /// The noiseless mean currents `[I⁺, I⁻]` of the acquired measurements in acquisition
+    /// order (no read-out, no drift; I⁻ is NaN single-ended).
+    ///
+    /// Listed on demand: at full sampling they are not needed for the reference image, and
+    /// materialising 2·N² currents (32 MB at 2048²) would cost every simulation a pass.
+    pub fn reference_measurements(&self) -> Vec<[f64; 2]> {
+        match &self.reference_rows {
+            ReferenceRows::Rows(rows) => rows.clone(),
+            ReferenceRows::Walsh {
+                coefficients,
+                means,
+                capture,
+            } => {
+                let d0 = coefficients[0];
+                self.order
+                    .iter()
+                    .map(|&k| means.row(d0, coefficients[k as usize], *capture))
+                    .collect()
+            }
+        }
+    }
+}
+
+/// The noiseless rows of a result: listed, or as the transform D they are read from.
+#[derive(Debug, Clone, PartialEq)]
+enum ReferenceRows {
+    /// One `[I⁺, I⁻]` per acquired measurement.
+    Rows(Vec<[f64; 2]>),
+    /// D = fwht(on − off) and the bench's affine map from weight sums to mean current.
+    Walsh {
+        coefficients: Vec<f64>,
+        means: WalshMeans,
+        capture: Capture,
+    },
+}
+
+/// The mean current of a Walsh half from D alone, as [`Model::sums`] and
+/// [`Model::mean_current_a`] compute it (bit for bit).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct WalshMeans {
+    off_sum: f64,
+    signal_a_per_weight: f64,
+    background_a: f64,
+    dark_a: f64,
+}
+
+impl WalshMeans {
+    fn of(model: &Model) -> Self {
+        Self {
+            off_sum: model.off_sum,
+            signal_a_per_weight: model.signal_a_per_weight,
+            background_a: model.background_a,
+            dark_a: model.dark_a,
+        }
+    }
+
+    /// Mean current of Walsh half k (negative?) given D₀ and D_k.
+    #[inline(always)]
+    fn current_a(&self, d0: f64, dk: f64, negative: bool) -> f64 {
+        let d = if negative {
+            0.5 * (d0 - dk)
+        } else {
+            0.5 * (d0 + dk)
+        };
+        self.signal_a_per_weight * (self.off_sum + d).max(0.0) + self.background_a + self.dark_a
+    }
+
+    /// The noiseless row of pattern k.
+    #[inline(always)]
+    fn row(&self, d0: f64, dk: f64, capture: Capture) -> [f64; 2] {
+        let plus = self.current_a(d0, dk, false);
+        match capture {
+            Capture::Differential => [plus, self.current_a(d0, dk, true)],
+            Capture::SingleEnded => [plus, f64::NAN],
+        }
+    }
 }
 
 /// The pattern projected at position `j` of the acquisition (tests build batches with it).
@@ -91,12 +171,13 @@ fn pattern_at(order: &[u32], j: usize, per_pattern: usize, polarities: usize) ->
 /// and the sample chunk in cache (about 2 + 0.5 + 2 MB) instead of three fresh buffers of up to
 /// 32 MB each at 1024², and stays a multiple of the noise streams' block so no read discards
 /// draws. Batching never changes a sample (tested).
-const STREAM_BATCH: usize = 1 << 17;
+const STREAM_BATCH: usize = 1 << 15;
 
 /// Make `out` the patterns of acquisition positions `begin..end`, overwriting in place (one
 /// pass: clearing first would walk the old descriptors once more to drop them), with no
 /// division per pattern.
 fn set_patterns(
+    model: &Model,
     out: &mut Vec<Pattern>,
     order: &[u32],
     (begin, end): (usize, usize),
@@ -111,19 +192,21 @@ fn set_patterns(
         },
     );
     if polarities == 2 && per_pattern == 2 && begin % 2 == 0 {
-        for (pair, &index) in out.chunks_exact_mut(2).zip(&order[begin / 2..]) {
-            pair[0] = Pattern::Walsh {
-                index,
-                polarity: Polarity::Positive,
-            };
-            pair[1] = Pattern::Walsh {
-                index,
-                polarity: Polarity::Negative,
-            };
-        }
+        let pairs = (end - begin) / 2;
+        let order = &order[begin / 2..];
+        let half = if pairs >= PARALLEL_ROWS_MIN {
+            pairs / 2
+        } else {
+            0
+        };
+        let (a, b) = out[..2 * pairs].split_at_mut(2 * half);
+        model.join(
+            || set_pairs(a, &order[..half]),
+            || set_pairs(b, &order[half..pairs]),
+        );
         if (end - begin) % 2 == 1 {
             out[end - begin - 1] = Pattern::Walsh {
-                index: order[(end - 1) / 2],
+                index: order[pairs],
                 polarity: Polarity::Positive,
             };
         }
@@ -148,10 +231,44 @@ fn set_patterns(
     }
 }
 
+/// H⁺, H⁻ of each pattern of `order` into consecutive pairs of `out`.
+fn set_pairs(out: &mut [Pattern], order: &[u32]) {
+    for (pair, &index) in out.chunks_exact_mut(2).zip(order) {
+        pair[0] = Pattern::Walsh {
+            index,
+            polarity: Polarity::Positive,
+        };
+        pair[1] = Pattern::Walsh {
+            index,
+            polarity: Polarity::Negative,
+        };
+    }
+}
+
+/// Uploads' pattern pairs / sample pairs from which building and pairing them is split across
+/// the bench's threads.
+const PARALLEL_ROWS_MIN: usize = 1 << 40;
+
+/// `[I⁺, I⁻]` of consecutive sample pairs into `rows`, and the XOR of every sample's sequence
+/// number with the expected one (from `first`): 0 when none was dropped or doubled.
+fn pair_rows(samples: &[Sample], first: u64, rows: &mut [std::mem::MaybeUninit<[f64; 2]>]) -> u64 {
+    let mut off = 0u64;
+    for ((pair, slot), want) in samples
+        .chunks_exact(2)
+        .zip(rows.iter_mut())
+        .zip((first..).step_by(2))
+    {
+        off |= (pair[0].sequence ^ want) | (pair[1].sequence ^ (want + 1));
+        slot.write([pair[0].value, pair[1].value]);
+    }
+    off
+}
+
 /// Append one measurement row per complete group of `per_pattern` samples at the front of
 /// `samples`, checking sequence numbers from `first_sequence`, and remove those samples; returns
 /// how many samples were consumed.
 fn take_rows(
+    model: &Model,
     samples: &mut Vec<Sample>,
     first_sequence: u64,
     per_pattern: usize,
@@ -161,32 +278,61 @@ fn take_rows(
 ) -> Result<usize, SimError> {
     let used = samples.len() / per_pattern * per_pattern;
     let chunk = &samples[..used];
+    let culprit = |chunk: &[Sample]| -> SimError {
+        let (i, s) = chunk
+            .iter()
+            .enumerate()
+            .find(|(i, s)| s.sequence != first_sequence + *i as u64)
+            .map_or((0, 0), |(i, s)| (i, s.sequence));
+        SimError::Acquisition {
+            detail: format!(
+                "sample {} carries sequence number {s} (dropped or doubled trigger)",
+                first_sequence + i as u64,
+            ),
+        }
+    };
+    if (polarities, averages) == (2, 1) {
+        // The common case, split across the bench's threads: check the sequence numbers and
+        // write the rows in one pass per half, straight into the rows' spare capacity.
+        let count = used / 2;
+        rows.reserve(count);
+        let spare = &mut rows.spare_capacity_mut()[..count];
+        let half = if count >= PARALLEL_ROWS_MIN {
+            count / 2
+        } else {
+            0
+        };
+        let (rows_a, rows_b) = spare.split_at_mut(half);
+        let (samples_a, samples_b) = chunk.split_at(2 * half);
+        let (mut off_a, mut off_b) = (0, 0);
+        model.join(
+            || off_a = pair_rows(samples_a, first_sequence, rows_a),
+            || off_b = pair_rows(samples_b, first_sequence + 2 * half as u64, rows_b),
+        );
+        if off_a | off_b != 0 {
+            return Err(culprit(chunk));
+        }
+        let len = rows.len();
+        // SAFETY: `pair_rows` wrote each of the `count` spare rows (one per sample pair of the
+        // two halves, which cover `chunk`'s `count` pairs).
+        #[allow(unsafe_code)]
+        unsafe {
+            rows.set_len(len + count);
+        }
+        samples.drain(..used);
+        return Ok(used);
+    }
     // Sequence numbers must run on from `first_sequence`: XOR-accumulate the differences in a
     // branch-free pass, and look for the culprit only when one is off.
     let off = chunk
         .iter()
         .zip(first_sequence..)
         .fold(0u64, |acc, (s, want)| acc | (s.sequence ^ want));
-    if let Some((i, s)) = (off != 0)
-        .then(|| {
-            chunk
-                .iter()
-                .enumerate()
-                .find(|(i, s)| s.sequence != first_sequence + *i as u64)
-        })
-        .flatten()
-    {
-        return Err(SimError::Acquisition {
-            detail: format!(
-                "sample {} carries sequence number {} (dropped or doubled trigger)",
-                first_sequence + i as u64,
-                s.sequence
-            ),
-        });
+    if off != 0 {
+        return Err(culprit(chunk));
     }
     match (polarities, averages) {
         // The common cases as plain loops: this pass touches every sample.
-        (2, 1) => rows.extend(chunk.chunks_exact(2).map(|c| [c[0].value, c[1].value])),
         (1, 1) => rows.extend(chunk.iter().map(|s| [s.value, f64::NAN])),
         _ => {
             let inv_avg = 1.0 / f64::from(averages);
@@ -234,127 +380,179 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
             polarities: polarities as u32,
         }),
     )?;
-    let (mut dmd, mut det) = bench.pair();
+    // The whole run on the bench's threads: their joins then hand work over by stealing,
+    // without a sleeping caller to wake per upload.
+    let pool = bench.model().pool.clone();
+    let run = move || -> Result<SimulationResult, SimError> {
+        let (mut dmd, mut det) = bench.pair();
 
-    let per_pattern = polarities * plan.averages as usize;
-    let total = m.checked_mul(per_pattern).ok_or_else(|| {
-        SimError::out_of_range(
-            "averages",
-            f64::from(plan.averages),
-            "a plan of at most usize::MAX patterns",
-        )
-    })?;
-    let info = dmd.describe();
-    let placement = Placement::centred(n as u32, info.columns, info.rows).ok_or_else(|| {
-        SimError::Acquisition {
-            detail: format!(
-                "{n}×{n} patterns do not fit the {}×{} array",
-                info.columns, info.rows
-            ),
-        }
-    })?;
-    let exposure_s = info.min_exposure_s;
-    let timing = SequenceTiming {
-        exposure_s,
-        dark_time_s: 0.0,
-        trigger: TriggerMode::Internal,
-    };
-    // Real time keeps one upload per memory-full: extra uploads would add stop/start gaps.
-    let upload = if config.real_time {
-        info.pattern_memory
-    } else {
-        info.pattern_memory.min(STREAM_BATCH)
-    };
-    let batch_len = upload.min(total).max(1);
-    let mut batch = PatternBatch {
-        size: n,
-        patterns: Vec::with_capacity(batch_len),
-        placement,
-    };
-    let mut measurements: Vec<[f64; 2]> = Vec::with_capacity(m);
-    crate::mem::advise_huge_pages(&mut measurements);
-    let mut samples: Vec<Sample> = Vec::with_capacity(batch_len + per_pattern);
-    let mut consumed = 0u64;
-    det.arm(total as u64)?;
-    let mut begin = 0;
-    while begin < total {
-        let end = (begin + batch_len).min(total);
-        set_patterns(
-            &mut batch.patterns,
-            &order,
-            (begin, end),
-            per_pattern,
-            polarities,
-        );
-        dmd.load(&batch)?;
-        dmd.start(&timing)?;
-        let timeout = if config.real_time {
-            Duration::from_secs_f64((end - begin) as f64 * exposure_s + 1.0)
-        } else {
-            Duration::from_secs(1)
-        };
-        let mut received = 0;
-        while received < end - begin {
-            let got = det.read(&mut samples, end - begin - received, timeout)?;
-            if got == 0 {
-                return Err(SimError::Acquisition {
-                    detail: format!(
-                        "detector finished after {} of {total} samples",
-                        begin + received
-                    ),
-                });
+        let per_pattern = polarities * plan.averages as usize;
+        let total = m.checked_mul(per_pattern).ok_or_else(|| {
+            SimError::out_of_range(
+                "averages",
+                f64::from(plan.averages),
+                "a plan of at most usize::MAX patterns",
+            )
+        })?;
+        let info = dmd.describe();
+        let placement = Placement::centred(n as u32, info.columns, info.rows).ok_or_else(|| {
+            SimError::Acquisition {
+                detail: format!(
+                    "{n}×{n} patterns do not fit the {}×{} array",
+                    info.columns, info.rows
+                ),
             }
-            received += got;
+        })?;
+        let exposure_s = info.min_exposure_s;
+        let timing = SequenceTiming {
+            exposure_s,
+            dark_time_s: 0.0,
+            trigger: TriggerMode::Internal,
+        };
+        // Real time keeps one upload per memory-full: extra uploads would add stop/start gaps.
+        let upload = if config.real_time {
+            info.pattern_memory
+        } else {
+            info.pattern_memory.min(STREAM_BATCH)
+        };
+        let batch_len = upload.min(total).max(1);
+        let new_upload = || PatternBatch {
+            size: n,
+            patterns: Vec::with_capacity(batch_len),
+            placement,
+        };
+        // Two upload buffers: while the detector's samples of one upload are read and paired,
+        // the next upload is built, loaded and started (the simulated DMD shows an upload at
+        // once when not pacing, so its memory is free again) — the two halves of the bench
+        // work side by side, and the threads' joins balance what is left.
+        let mut uploads = [new_upload(), new_upload()];
+        let mut measurements: Vec<[f64; 2]> = Vec::with_capacity(m);
+        crate::mem::advise_huge_pages(&mut measurements);
+        let mut samples: Vec<Sample> = Vec::with_capacity(batch_len + per_pattern);
+        let count = total.div_ceil(batch_len);
+        let span = |i: usize| (i * batch_len, ((i + 1) * batch_len).min(total));
+        let model = bench.model();
+        let prepare = |dmd: &mut SimulatedModulator, upload: &mut PatternBatch, i: usize| {
+            set_patterns(
+                model,
+                &mut upload.patterns,
+                &order,
+                span(i),
+                per_pattern,
+                polarities,
+            );
+            dmd.load(upload)?;
+            dmd.start(&timing)
+        };
+        let timeout = Duration::from_secs(1);
+        det.arm(total as u64)?;
+        prepare(&mut dmd, &mut uploads[0], 0)?;
+        for i in 0..count {
+            let (begin, end) = span(i);
+            let [first, second] = &mut uploads;
+            let next = if i % 2 == 0 { second } else { first };
+            let real_time = config.real_time;
+            let mut read_side = || -> Result<(), SimError> {
+                let timeout = if real_time {
+                    Duration::from_secs_f64((end - begin) as f64 * exposure_s + 1.0)
+                } else {
+                    timeout
+                };
+                let mut received = 0;
+                while received < end - begin {
+                    let got = det.read(&mut samples, end - begin - received, timeout)?;
+                    if got == 0 {
+                        return Err(SimError::Acquisition {
+                            detail: format!(
+                                "detector finished after {} of {total} samples",
+                                begin + received
+                            ),
+                        });
+                    }
+                    received += got;
+                }
+                let first_sequence = measurements.len() as u64 * per_pattern as u64;
+                take_rows(
+                    model,
+                    &mut samples,
+                    first_sequence,
+                    per_pattern,
+                    polarities,
+                    plan.averages,
+                    &mut measurements,
+                )?;
+                Ok(())
+            };
+            if real_time {
+                // Paced runs keep the device order: read an upload whole, then stop and load.
+                read_side()?;
+                dmd.stop()?;
+                if i + 1 < count {
+                    prepare(&mut dmd, next, i + 1)?;
+                }
+            } else {
+                let dmd = &mut dmd;
+                let load_side = || match i + 1 < count {
+                    true => dmd
+                        .stop()
+                        .map_err(SimError::from)
+                        .and_then(|()| prepare(dmd, next, i + 1).map_err(SimError::from)),
+                    false => Ok(()),
+                };
+                let (read, load) = model.join(read_side, load_side);
+                read?;
+                load?;
+            }
         }
         dmd.stop()?;
-        consumed += take_rows(
-            &mut samples,
-            consumed,
-            per_pattern,
-            polarities,
-            plan.averages,
-            &mut measurements,
-        )? as u64;
-        begin = end;
-    }
-    det.disarm()?;
-    drop((batch, samples));
+        det.disarm()?;
+        drop((uploads, samples));
 
-    drop((dmd, det));
-    let fidelity = bench.fidelity();
-    let natural = matches!(plan.ordering, Ordering::Natural);
-    let out = match bench.into_model() {
-        Ok(mut model) => {
-            match fused_outputs(&mut model, n, &order, &measurements, plan.capture, natural) {
-                Some(out) => out,
-                // Non-finite or extreme values: the checked path reports what is wrong or
-                // copes. The model's coefficients may be spent: rebuild them.
-                None => {
-                    let model = Model::new(config, None)?;
-                    checked_outputs(&model, n, &order, &measurements, plan.capture)?
+        drop((dmd, det));
+        let fidelity = bench.fidelity();
+        let natural = matches!(plan.ordering, Ordering::Natural);
+        let out = match bench.into_model() {
+            Ok(mut model) => {
+                let fused = if measurements.len() == n * n {
+                    full_outputs(&mut model, n, &order, &measurements, plan.capture, natural)
+                } else {
+                    fused_outputs(&mut model, n, &order, &measurements, plan.capture, natural)
+                };
+                match fused {
+                    Some(out) => out,
+                    // Non-finite or extreme values: the checked path reports what is wrong or
+                    // copes. The model's coefficients may be spent: rebuild them.
+                    None => {
+                        let model = Model::new(config, None)?;
+                        checked_outputs(&model, n, &order, &measurements, plan.capture)?
+                    }
                 }
             }
-        }
-        Err(bench) => checked_outputs(bench.model(), n, &order, &measurements, plan.capture)?,
+            Err(bench) => checked_outputs(bench.model(), n, &order, &measurements, plan.capture)?,
+        };
+        Ok(SimulationResult {
+            snr_db: out.snr_db,
+            signal_snr_db: out.signal_snr_db,
+            order,
+            measurements,
+            reference_rows: out.reference_rows,
+            image: out.image,
+            reference: out.reference,
+            fidelity,
+            fidelity_requested: config.fidelity,
+            patterns_projected: total,
+            elapsed_s: started.elapsed().as_secs_f64(),
+        })
     };
-    Ok(SimulationResult {
-        snr_db: out.snr_db,
-        signal_snr_db: out.signal_snr_db,
-        order,
-        measurements,
-        reference_measurements: out.reference_measurements,
-        image: out.image,
-        reference: out.reference,
-        fidelity,
-        fidelity_requested: config.fidelity,
-        patterns_projected: total,
-        elapsed_s: started.elapsed().as_secs_f64(),
-    })
+    match pool {
+        Some(pool) => pool.install(run),
+        None => run(),
+    }
 }
 
 /// What the reconstruction step adds to the measurements.
 struct Outputs {
-    reference_measurements: Vec<[f64; 2]>,
+    reference_rows: ReferenceRows,
     image: Vec<f64>,
     reference: Vec<f64>,
     snr_db: f64,
@@ -404,7 +602,7 @@ fn checked_outputs(
     Ok(Outputs {
         snr_db: metrics::snr_db(&reference, &image),
         signal_snr_db: metrics::snr_db(&y_ref, &y),
-        reference_measurements,
+        reference_rows: ReferenceRows::Rows(reference_measurements),
         image,
         reference,
     })
@@ -581,6 +779,18 @@ fn scale_images(
     lanes[0].merge(lanes[1]).merge(lanes[2].merge(lanes[3]))
 }
 
+/// The model's D₂ buffer for reuse as an output image once the samples are drawn, or a fresh
+/// zeroed one when the scene needed no D₂.
+fn spent_diff_sq(model: &mut Model, count: usize) -> Vec<f64> {
+    if model.diff_sq.len() == count {
+        std::mem::take(&mut model.diff_sq)
+    } else {
+        let mut v = vec![0.0; count];
+        crate::mem::advise_huge_pages(&mut v);
+        v
+    }
+}
+
 /// Reference rows, both reconstructions and both SNRs in a few fused passes, on two threads for
 /// large images. Bit-identical images to [`checked_outputs`]; the SNRs differ only in rounding.
 /// `None` when a value is non-finite or of extreme magnitude: [`checked_outputs`] then reports
@@ -600,7 +810,7 @@ fn fused_outputs(
 ) -> Option<Outputs> {
     let count = n * n;
     let m = measurements.len();
-    if m != order.len() || m == 0 || model.diff.len() != count || model.diff_sq.len() != count {
+    if m != order.len() || m == 0 || model.diff.len() != count {
         return None;
     }
     let row0 = order.iter().position(|&k| k == 0)?;
@@ -626,7 +836,7 @@ fn fused_outputs(
     let in_place = natural || m == count;
     let (mut image, mut reference, source) = if in_place {
         (
-            std::mem::take(&mut model.diff_sq),
+            spent_diff_sq(model, count),
             std::mem::take(&mut model.diff),
             None,
         )
@@ -736,7 +946,355 @@ fn fused_outputs(
         .snr_db()
         .unwrap_or_else(|| metrics::snr_db(&reference, &image));
     Some(Outputs {
-        reference_measurements,
+        reference_rows: ReferenceRows::Rows(reference_measurements),
+        image,
+        reference,
+        snr_db,
+        signal_snr_db,
+    })
+}
+
+/// Four interleaved partial sums of [`Energies`], laid out so that accumulating four values
+/// at once is one vector operation per quantity.
+#[derive(Debug, Clone, Copy, Default)]
+struct EnergyLanes {
+    max_abs: [f64; 4],
+    signal: [f64; 4],
+    error: [f64; 4],
+}
+
+impl EnergyLanes {
+    /// [`Energies::add`] of four pairs, one per lane.
+    #[inline(always)]
+    fn add(&mut self, reference: &[f64], image: &[f64]) {
+        for j in 0..4 {
+            let (a, b) = (reference[j].abs(), image[j].abs());
+            let m = if a > b { a } else { b };
+            self.max_abs[j] = if m > self.max_abs[j] {
+                m
+            } else {
+                self.max_abs[j]
+            };
+            self.signal[j] += reference[j] * reference[j];
+            let e = reference[j] - image[j];
+            self.error[j] += e * e;
+        }
+    }
+
+    /// The lanes summed into one.
+    fn total(self) -> Energies {
+        let lane = |j: usize| Energies {
+            max_abs: self.max_abs[j],
+            signal: self.signal[j],
+            error: self.error[j],
+        };
+        lane(0).merge(lane(1)).merge(lane(2).merge(lane(3)))
+    }
+}
+
+/// Measured differences of rows `measurements` into `image` (row i to `image[i]`: natural
+/// halves) when given, and the normalised signals' energies against the noiseless rows read
+/// from D (`coefficients`) at `order`'s positions.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn full_rows_with(
+    means: WalshMeans,
+    coefficients: &[f64],
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    i0: [f64; 2],
+    capture: Capture,
+    mut image: Option<&mut [f64]>,
+) -> Energies {
+    let Some(last) = coefficients.len().checked_sub(1) else {
+        return Energies::default();
+    };
+    let inv_i0 = [1.0 / i0[0], 1.0 / i0[1]];
+    let d0 = coefficients[0];
+    let differential = capture == Capture::Differential;
+    let (mut lanes, mut tail) = (EnergyLanes::default(), Energies::default());
+    let (mut dks, mut ds, mut refs) = ([0.0f64; GATHER], [0.0f64; GATHER], [0.0f64; GATHER]);
+    for (c, (order, rows)) in order
+        .chunks(GATHER)
+        .zip(measurements.chunks(GATHER))
+        .enumerate()
+    {
+        let len = order.len().min(rows.len());
+        let (dks, ds, refs) = (&mut dks[..len], &mut ds[..len], &mut refs[..len]);
+        // The look-ups first, in a loop of independent loads (see GATHER).
+        for (x, &k) in dks.iter_mut().zip(order) {
+            let k = (k as usize).min(last);
+            // SAFETY: k ≤ last < coefficients.len() by the clamp (the order is a checked
+            // permutation of 0..N², so the clamp never changes an index).
+            #[allow(unsafe_code)]
+            let v = unsafe { *coefficients.get_unchecked(k) };
+            *x = v;
+        }
+        // Plain loops, one quantity each, so each becomes vector code.
+        if differential {
+            for (d, &[plus, minus]) in ds.iter_mut().zip(rows) {
+                *d = plus - minus;
+            }
+            for (r, &dk) in refs.iter_mut().zip(&*dks) {
+                *r = means.current_a(d0, dk, false) - means.current_a(d0, dk, true);
+            }
+        } else {
+            for (d, &[plus, _]) in ds.iter_mut().zip(rows) {
+                *d = 2.0 * plus - i0[0];
+            }
+            for (r, &dk) in refs.iter_mut().zip(&*dks) {
+                *r = 2.0 * means.current_a(d0, dk, false) - i0[1];
+            }
+        }
+        if let Some(image) = image.as_deref_mut() {
+            image[c * GATHER..c * GATHER + len].copy_from_slice(ds);
+        }
+        // y = d/I₀ by a reciprocal: these feed only the signal SNR, where rounding is noise.
+        ds.iter_mut().for_each(|v| *v *= inv_i0[0]);
+        refs.iter_mut().for_each(|v| *v *= inv_i0[1]);
+        let (d4, r4) = (ds.chunks_exact(4), refs.chunks_exact(4));
+        for (&d, &r) in d4.remainder().iter().zip(r4.remainder()) {
+            tail.add(r, d);
+        }
+        for (d, r) in d4.zip(r4) {
+            lanes.add(r, d);
+        }
+    }
+    lanes.total().merge(tail)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn full_rows_avx2(
+    means: WalshMeans,
+    coefficients: &[f64],
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    i0: [f64; 2],
+    capture: Capture,
+    image: Option<&mut [f64]>,
+) -> Energies {
+    full_rows_with(means, coefficients, order, measurements, i0, capture, image)
+}
+
+/// [`full_rows_with`] on the widest vector unit present (no fused multiply-adds: every path
+/// rounds alike).
+#[allow(clippy::too_many_arguments)]
+fn full_rows(
+    means: WalshMeans,
+    coefficients: &[f64],
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    i0: [f64; 2],
+    capture: Capture,
+    image: Option<&mut [f64]>,
+) -> Energies {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked on the line above).
+        #[allow(unsafe_code)]
+        return unsafe {
+            full_rows_avx2(means, coefficients, order, measurements, i0, capture, image)
+        };
+    }
+    full_rows_with(means, coefficients, order, measurements, i0, capture, image)
+}
+
+/// The last pass of [`full_outputs`] over pixels `from..from + image.len()`: the image scaled
+/// as `reconstruct_into` does, the reference written from the weights (`exact`: copied from
+/// the image, whose measurements are the noiseless rows), and their energies.
+#[inline(always)]
+fn full_pixels_with(
+    model: &Model,
+    from: usize,
+    image: &mut [f64],
+    reference: &mut [f64],
+    (i0, inv_count): ([f64; 2], f64),
+    (ref_scale, ref_dc): (f64, f64),
+    exact: bool,
+) -> Energies {
+    const CHUNK: usize = 2048;
+    let (mut lanes, mut tail) = (EnergyLanes::default(), Energies::default());
+    for (c, (x, r)) in image
+        .chunks_mut(CHUNK)
+        .zip(reference.chunks_mut(CHUNK))
+        .enumerate()
+    {
+        // Divide, not multiply by 1/I₀: bit-identical to onepix-core's reconstruct_into.
+        x.iter_mut().for_each(|v| *v = *v / i0[0] * inv_count);
+        let at = from + c * CHUNK;
+        if exact {
+            r.copy_from_slice(x);
+        } else {
+            model.weight_diff(at, r);
+            r.iter_mut().for_each(|v| *v *= ref_scale);
+            if at == 0 {
+                r[0] += ref_dc;
+            }
+        }
+        let (xc, rc) = (x.chunks_exact(4), r.chunks_exact(4));
+        for (&xv, &rv) in xc.remainder().iter().zip(rc.remainder()) {
+            tail.add(rv, xv);
+        }
+        for (x4, r4) in xc.zip(rc) {
+            lanes.add(r4, x4);
+        }
+    }
+    lanes.total().merge(tail)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn full_pixels_avx2(
+    model: &Model,
+    from: usize,
+    image: &mut [f64],
+    reference: &mut [f64],
+    scales: ([f64; 2], f64),
+    reference_scales: (f64, f64),
+    exact: bool,
+) -> Energies {
+    full_pixels_with(
+        model,
+        from,
+        image,
+        reference,
+        scales,
+        reference_scales,
+        exact,
+    )
+}
+
+/// [`full_pixels_with`] on the widest vector unit present (no fused multiply-adds: every
+/// path rounds alike).
+fn full_pixels(
+    model: &Model,
+    from: usize,
+    image: &mut [f64],
+    reference: &mut [f64],
+    scales: ([f64; 2], f64),
+    reference_scales: (f64, f64),
+    exact: bool,
+) -> Energies {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked on the line above).
+        #[allow(unsafe_code)]
+        return unsafe {
+            full_pixels_avx2(
+                model,
+                from,
+                image,
+                reference,
+                scales,
+                reference_scales,
+                exact,
+            )
+        };
+    }
+    full_pixels_with(
+        model,
+        from,
+        image,
+        reference,
+        scales,
+        reference_scales,
+        exact,
+    )
+}
+
+/// The outputs of a full-sampling plan (every pattern once, any order): one transform.
+///
+/// With every coefficient measured, the noiseless reconstruction needs no transform: the
+/// reference differences are D_k·g (differential) or D_k·g + const (single-ended), so their
+/// inverse transform is the on − off weights times g/I₀ (plus the constant at pixel 0). The
+/// reference is written from the weights directly — within rounding (≈1e-15 relative) of the
+/// transform route, and closer to exact — and the reference rows stay as D, listed on demand.
+/// The image is the measured differences' transform, bit-identical to [`checked_outputs`].
+/// `None` where [`fused_outputs`] would give up.
+fn full_outputs(
+    model: &mut Model,
+    n: usize,
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    capture: Capture,
+    natural: bool,
+) -> Option<Outputs> {
+    let count = n * n;
+    if measurements.len() != count || order.len() != count || model.diff.len() != count {
+        return None;
+    }
+    let row0 = if natural {
+        0
+    } else {
+        order.iter().position(|&k| k == 0)?
+    };
+    let means = WalshMeans::of(model);
+    let d0 = model.diff[0];
+    let i0 = [measurements[row0][0], means.current_a(d0, d0, false)];
+    if !i0.iter().all(|v| v.is_finite() && *v != 0.0) {
+        return None;
+    }
+    // D₂ is spent once the samples are drawn: it becomes the image.
+    let mut image = spent_diff_sq(model, count);
+    let coefficients = std::mem::take(&mut model.diff);
+    let model = &*model;
+    let c = &coefficients[..];
+    let signal = if natural {
+        let h = count / 2;
+        let (im_a, im_b) = image.split_at_mut(h);
+        let (o, ms) = (order, measurements);
+        let (a, b) = model.join(
+            || full_rows(means, c, &o[..h], &ms[..h], i0, capture, Some(im_a)),
+            || full_rows(means, c, &o[h..], &ms[h..], i0, capture, Some(im_b)),
+        );
+        a.merge(b)
+    } else {
+        // A scattered order cannot be split by rows: one thread scatters the measured
+        // differences while the other sums the energies.
+        let image = &mut image;
+        model
+            .join(
+                || full_rows(means, c, order, measurements, i0, capture, None),
+                || scatter_differences(order, measurements, i0[0], capture, image),
+            )
+            .0
+    };
+    let signal_snr_db = signal.snr_db()?;
+    onepix_fwht::fwht_parallel(&mut image, model.threads_for(count)).ok()?;
+    let inv_count = 1.0 / count as f64;
+    // Differential: D_ref,k = g·D_k. Single-ended: 2·I⁺_k − I⁺₀ = g·D_k + (g·Σoff + I_bg + I_dark).
+    let g = means.signal_a_per_weight;
+    let ref_dc = match capture {
+        Capture::Differential => 0.0,
+        Capture::SingleEnded => (g * means.off_sum + means.background_a + means.dark_a) / i0[1],
+    };
+    let scales = ((i0, inv_count), (g / i0[1], ref_dc));
+    // Noiseless with an ideal read-out measured the reference rows themselves: the reference
+    // is then the image, bit for bit (an SNR of +∞, not the ≈300 dB of rounding).
+    let exact = model.fidelity == Fidelity::Noiseless && !model.apply_read_out;
+    // Zeroed allocations are lazily mapped zero pages: each thread faults in its own half.
+    let mut reference = vec![0.0; count];
+    let energies = {
+        let h = count / 2;
+        let (im_a, im_b) = image.split_at_mut(h);
+        let (rf_a, rf_b) = reference.split_at_mut(h);
+        let (a, b) = model.join(
+            || full_pixels(model, 0, im_a, rf_a, scales.0, scales.1, exact),
+            || full_pixels(model, h, im_b, rf_b, scales.0, scales.1, exact),
+        );
+        a.merge(b)
+    };
+    let snr_db = energies
+        .snr_db()
+        .unwrap_or_else(|| metrics::snr_db(&reference, &image));
+    Some(Outputs {
+        reference_rows: ReferenceRows::Walsh {
+            coefficients,
+            means,
+            capture,
+        },
         image,
         reference,
         snr_db,
@@ -748,7 +1306,7 @@ fn fused_outputs(
 mod tests {
     use super::*;
     use crate::bench::test_util::*;
-    use crate::Scene;
+    use crate::{Extras, Scene};
     use onepix_physics::DetectorSpec;
     use std::sync::Arc;
 
@@ -773,8 +1331,26 @@ mod tests {
             (256, Ordering::Sequency, 1.0, Capture::Differential),
             (256, Ordering::CakeCutting, 0.5, Capture::SingleEnded),
         ];
-        for (n, ordering, ratio, capture) in cases {
-            let c = config(Scene::phantom("logo", n).unwrap());
+        // Non-uniform light and a leaky DMD: the full-sampling reference is then written from
+        // the per-pixel weights rather than the scene.
+        let lit = Extras {
+            dmd_contrast: Some(300.0),
+            fill_factor: Some(0.92),
+            background_power_w: 1e-9,
+            illumination: crate::extras::Illumination::Gaussian {
+                waist_fraction: 0.6,
+            },
+            ..Extras::default()
+        };
+        let lit_cases = [
+            (64, Ordering::Sequency, 1.0, Capture::SingleEnded),
+            (256, Ordering::Natural, 1.0, Capture::Differential),
+        ];
+        let all = (cases.into_iter().map(|case| (Extras::default(), case)))
+            .chain(lit_cases.into_iter().map(|case| (lit.clone(), case)));
+        for (extras, (n, ordering, ratio, capture)) in all {
+            let mut c = config(Scene::phantom("logo", n).unwrap());
+            c.extras = extras;
             let p = SimulationPlan {
                 size: n,
                 ordering: ordering.clone(),
@@ -786,18 +1362,30 @@ mod tests {
             let model = Model::new(&c, None).unwrap();
             let checked = checked_outputs(&model, n, &r.order, &r.measurements, capture).unwrap();
             let label = format!("{n} {} {ratio} {capture:?}", ordering.name());
+            let ReferenceRows::Rows(checked_rows) = &checked.reference_rows else {
+                panic!("the checked path lists its rows");
+            };
             assert_eq!(
-                bits(&r.reference_measurements),
-                bits(&checked.reference_measurements),
+                bits(&r.reference_measurements()),
+                bits(checked_rows),
                 "{label}"
             );
             let img_bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(img_bits(&r.image), img_bits(&checked.image), "{label}");
-            assert_eq!(
-                img_bits(&r.reference),
-                img_bits(&checked.reference),
-                "{label}"
-            );
+            if ratio < 1.0 {
+                assert_eq!(
+                    img_bits(&r.reference),
+                    img_bits(&checked.reference),
+                    "{label}"
+                );
+            } else {
+                // Full sampling writes the reference from the weights, not through a
+                // transform: equal within the transform's rounding.
+                let scale = checked.reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (p, (a, b)) in r.reference.iter().zip(&checked.reference).enumerate() {
+                    assert!((a - b).abs() <= 1e-13 * scale, "{label} p={p}: {a} vs {b}");
+                }
+            }
             assert!((r.snr_db - checked.snr_db).abs() < 1e-9, "{label}");
             assert!(
                 (r.signal_snr_db - checked.signal_snr_db).abs() < 1e-9,
@@ -1126,7 +1714,7 @@ mod tests {
         assert_eq!(r.snr_db, f64::NEG_INFINITY);
         assert!(!r.signal_snr_db.is_nan());
         let dark = c.detector.dark_current_a(298.0);
-        assert!((r.reference_measurements[0][0] - dark).abs() <= 1e-15 * dark);
+        assert!((r.reference_measurements()[0][0] - dark).abs() <= 1e-15 * dark);
         // Noiseless at 0 W and 1 K: no current at all, I₀ = 0 → a clear reconstruction error.
         c.fidelity = Fidelity::Noiseless;
         c.temperature_k = 1.0;
@@ -1141,7 +1729,7 @@ mod tests {
             .iter()
             .all(|m| m[0].is_finite() && m[1].is_finite()));
         assert_eq!(
-            r.reference_measurements[5][0],
+            r.reference_measurements()[5][0],
             c.detector.dark_current_a(298.0)
         );
         // 1 K and 400 K.
@@ -1166,10 +1754,10 @@ mod tests {
         c.source_power_w = 3.2e4;
         let r = simulate(&c, &plan(4)).unwrap();
         let window = 0.5 / c.detector.bandwidth_hz;
-        let electrons = r.reference_measurements[0][0] * window
+        let electrons = r.reference_measurements()[0][0] * window
             / onepix_physics::constants::ELEMENTARY_CHARGE_C;
         assert!(electrons > 1e15 && electrons < 2e15, "{electrons}");
-        for (m, rf) in r.measurements.iter().zip(&r.reference_measurements) {
+        for (m, rf) in r.measurements.iter().zip(&r.reference_measurements()) {
             assert!(m[0].is_finite() && (m[0] - rf[0]).abs() <= 1e-6 * rf[0]);
         }
     }

@@ -209,9 +209,8 @@ fn figure3(
         }
         .run(sweep::point_seed(options.seed, power_w, 0))?;
         let dark = det.dark_current_a(298.0);
-        let mean_photo_a = (1..shown)
-            .map(|k| result.reference_measurements[k][0] - dark)
-            .sum::<f64>()
+        let reference_rows = result.reference_measurements();
+        let mean_photo_a = (1..shown).map(|k| reference_rows[k][0] - dark).sum::<f64>()
             / (shown - 1).max(1) as f64;
         numbers.push((
             power_w,
@@ -238,7 +237,7 @@ fn figure3(
                 ),
                 Series::new(
                     "photocurrent + dark (noiseless)",
-                    series(&|k| result.reference_measurements[k][0]),
+                    series(&|k| reference_rows[k][0]),
                     Mark::Line,
                     1,
                 ),

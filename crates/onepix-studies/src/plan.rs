@@ -280,7 +280,7 @@ pub fn plan(request: &PlanRequest) -> Result<PlanResult, StudyError> {
                 &request.detector,
                 request.temperature_k,
                 &run.order,
-                &run.reference_measurements,
+                &run.reference_measurements(),
                 1,
             ) else {
                 continue;

@@ -480,7 +480,7 @@ pub fn run_sweep(
                     &detector,
                     temperature_k,
                     &result.order,
-                    &result.reference_measurements,
+                    &result.reference_measurements(),
                     spec.averages,
                 );
                 ssim = finite(onepix_core::metrics::ssim(

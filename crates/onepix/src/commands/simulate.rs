@@ -4,6 +4,7 @@ use super::db_json;
 use crate::cli::SimulateArgs;
 use crate::error::{input, CliError};
 use crate::{input as read, output};
+use onepix_acquire::files::Writer;
 use onepix_core::reconstruct::Capture;
 use onepix_cs::{Budget, Method, NoiseModel};
 use onepix_rig::bench_config;
@@ -41,6 +42,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         .light
         .bench_settings(&args.scene, load_extras(args)?, args.real_time);
     let config = bench_config(&settings, n, Path::new(".")).map_err(input)?;
+    eprintln!("config {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
     let capture = if args.single_ended {
         Capture::SingleEnded
     } else {
@@ -76,7 +78,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             &method,
             n,
             &result.order,
-            &result.reference_measurements,
+            &result.reference_measurements(),
             capture,
             None,
             &budget,
@@ -95,18 +97,41 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             .map_err(|e| CliError::Runtime(e.into()))?
     };
 
+    eprintln!("simulated {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
     output::ensure_dir(&args.out)?;
-    // Each file is fsynced before its rename; writing them side by side overlaps those waits.
+    // Same seed, same bytes: the files can be regenerated from run.json, so they are written
+    // atomically but not fsynced (docs/decisions.md); side by side, the encoders overlap.
+    let writer = Writer::reproducible();
     let out = &args.out;
     let (image, reference, rows) = (&result.image, &result.reference, &result.measurements);
+    let w = &writer;
     std::thread::scope(|scope| -> Result<(), CliError> {
         let writers = [
-            scope.spawn(move || output::write_image_npy(&out.join("image.npy"), n, image)),
-            scope.spawn(move || output::write_image_tiff(&out.join("image.tiff"), n, image)),
-            scope.spawn(move || output::write_image_png(&out.join("image.png"), n, image)),
-            scope.spawn(move || output::write_image_npy(&out.join("reference.npy"), n, reference)),
-            scope
-                .spawn(move || output::write_measurements_npy(&out.join("measurements.npy"), rows)),
+            scope.spawn(move || {
+                let t = Instant::now();
+                let r = w.image_npy(&out.join("image.npy"), n, image);
+                eprintln!("npy {:.1}", t.elapsed().as_secs_f64() * 1e3);
+                r
+            }),
+            scope.spawn(move || {
+                let t = Instant::now();
+                let r = w.image_tiff(&out.join("image.tiff"), n, image);
+                eprintln!("tiff {:.1}", t.elapsed().as_secs_f64() * 1e3);
+                r
+            }),
+            scope.spawn(move || {
+                let t = Instant::now();
+                let r = w.image_png(&out.join("image.png"), n, image);
+                eprintln!("png {:.1}", t.elapsed().as_secs_f64() * 1e3);
+                r
+            }),
+            scope.spawn(move || w.image_npy(&out.join("reference.npy"), n, reference)),
+            scope.spawn(move || {
+                let t = Instant::now();
+                let r = w.measurements_npy(&out.join("measurements.npy"), rows);
+                eprintln!("meas {:.1}", t.elapsed().as_secs_f64() * 1e3);
+                r
+            }),
         ];
         for writer in writers {
             writer
@@ -115,6 +140,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         }
         Ok(())
     })?;
+    eprintln!("written {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
     let run = serde_json::json!({
         "onepix_version": env!("CARGO_PKG_VERSION"),
         "kind": "simulated",
@@ -145,7 +171,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         "elapsed_s": started.elapsed().as_secs_f64(),
         "files": ["image.npy", "image.tiff", "image.png", "reference.npy", "measurements.npy", "run.json"],
     });
-    output::write_json(&args.out.join("run.json"), &run)?;
+    writer.json(&args.out.join("run.json"), &run)?;
     if args.json {
         println!(
             "{}",
