@@ -139,8 +139,8 @@ fn uniform_diffs(
     o: &[f64],
     fill: f64,
     contrast: Option<f64>,
-    d: &mut [f64],
-    d2: &mut [f64],
+    d: &mut [MaybeUninit<f64>],
+    d2: &mut [MaybeUninit<f64>],
 ) -> (f64, f64) {
     if d2.is_empty() {
         uniform_diffs_with::<false>(o, fill, contrast, d, &mut [])
@@ -155,17 +155,17 @@ fn uniform_diffs_with<const SQUARES: bool>(
     o: &[f64],
     fill: f64,
     contrast: Option<f64>,
-    d: &mut [f64],
-    d2: &mut [f64],
+    d: &mut [MaybeUninit<f64>],
+    d2: &mut [MaybeUninit<f64>],
 ) -> (f64, f64) {
     let on = |v: f64| if fill == 1.0 { v } else { fill * v };
     match contrast {
         None => {
             for (i, (d, &v)) in d.iter_mut().zip(o).enumerate() {
                 let a = on(v);
-                *d = a;
+                d.write(a);
                 if SQUARES {
-                    d2[i] = a * a;
+                    d2[i].write(a * a);
                 }
             }
             (0.0, 0.0)
@@ -174,9 +174,9 @@ fn uniform_diffs_with<const SQUARES: bool>(
             let (mut s, mut s2) = (0.0, 0.0);
             for (i, (d, &v)) in d.iter_mut().zip(o).enumerate() {
                 let (a, b) = (on(v), v / c);
-                *d = a - b;
+                d.write(a - b);
                 if SQUARES {
-                    d2[i] = a * a - b * b;
+                    d2[i].write(a * a - b * b);
                 }
                 s += b;
                 s2 += b * b;
@@ -282,9 +282,21 @@ impl FastKernel<'_> {
         self.values_with(codes, normals, scratch)
     }
 
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    fn values_avx512(&self, codes: &[u32], normals: &[f64], scratch: &mut Scratch) -> bool {
+        self.values_with(codes, normals, scratch)
+    }
+
     /// [`Self::values_with`] on the widest vector unit present. No fused multiply-adds are
     /// enabled, so every path rounds alike.
     fn values(&self, codes: &[u32], normals: &[f64], scratch: &mut Scratch) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (and so AVX2), checked on the line above.
+            #[allow(unsafe_code)]
+            return unsafe { self.values_avx512(codes, normals, scratch) };
+        }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked on the line above).
@@ -407,26 +419,34 @@ impl Model {
                 squared_weight_scale(config.scene.transmittance(), fill, contrast)
             });
         // Zeroed allocations are lazily mapped: the threads below touch their halves first.
-        let mut diff = vec![0.0; pixels];
-        let mut diff_sq = if diff_sq_scale.is_some() {
-            Vec::new()
-        } else {
-            vec![0.0; pixels]
-        };
+        let sq_len = if diff_sq_scale.is_some() { 0 } else { pixels };
+        let mut diff: Vec<f64> = Vec::with_capacity(pixels);
+        let mut diff_sq: Vec<f64> = Vec::with_capacity(sq_len);
         crate::mem::advise_huge_pages(&mut diff);
         crate::mem::advise_huge_pages(&mut diff_sq);
         let (off_sum, off_sq_sum);
-        if let Some((fill, contrast)) = config.extras.uniform_weights() {
-            let o = config.scene.transmittance();
+        let o = config.scene.transmittance();
+        if let (Some((fill, contrast)), true) = (config.extras.uniform_weights(), o.len() == pixels)
+        {
+            // Written straight into the spare capacity: every value is computed, so zeroing
+            // the 2·N² values first would be a wasted pass.
             let half = if pool.is_some() { pixels / 2 } else { 0 };
-            let (d_a, d_b) = diff.split_at_mut(half);
-            let half_sq = half.min(diff_sq.len());
-            let (d2_a, d2_b) = diff_sq.split_at_mut(half_sq);
+            let (d_a, d_b) = diff.spare_capacity_mut()[..pixels].split_at_mut(half);
+            let (d2_a, d2_b) =
+                diff_sq.spare_capacity_mut()[..sq_len].split_at_mut(half.min(sq_len));
             let (mut sums_a, mut sums_b) = ((0.0, 0.0), (0.0, 0.0));
             join(
                 &mut || sums_a = uniform_diffs(&o[..half], fill, contrast, d_a, d2_a),
                 &mut || sums_b = uniform_diffs(&o[half..], fill, contrast, d_b, d2_b),
             );
+            // SAFETY: `uniform_diffs` wrote every element of both halves of `diff` (each half
+            // has exactly as many elements as its scene half, and `o.len() == pixels`), and of
+            // `diff_sq` when it is not empty (same halves).
+            #[allow(unsafe_code)]
+            unsafe {
+                diff.set_len(pixels);
+                diff_sq.set_len(sq_len);
+            }
             off_sum = sums_a.0 + sums_b.0;
             off_sq_sum = sums_a.1 + sums_b.1;
         } else {
@@ -440,6 +460,8 @@ impl Model {
                     ),
                 });
             }
+            diff.resize(pixels, 0.0);
+            diff_sq.resize(pixels, 0.0);
             for (((d, d2), a), b) in diff.iter_mut().zip(&mut diff_sq).zip(&w.on).zip(&w.off) {
                 *d = a - b;
                 *d2 = a * a - b * b;

@@ -7,6 +7,7 @@ use onepix_core::{
     DeviceError, DeviceErrorKind, Modulator, ModulatorInfo, Pattern, PatternBatch, Polarity,
     SequenceTiming, TriggerMode,
 };
+use std::mem::MaybeUninit;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -18,10 +19,10 @@ const PARALLEL_COMPILE_MIN: usize = 1 << 40;
 
 /// Walsh code `index << 1 | negative` of each pattern into `codes`; returns whether any
 /// pattern is a mask or out of range (those codes are left meaningless).
-fn walsh_codes(patterns: &[Pattern], count: u32, codes: &mut [u32]) -> bool {
+fn walsh_codes(patterns: &[Pattern], count: u32, codes: &mut [MaybeUninit<u32>]) -> bool {
     let mut slow = false;
     for (code, p) in codes.iter_mut().zip(patterns) {
-        *code = match p {
+        code.write(match p {
             Pattern::Walsh { index, polarity } => {
                 slow |= *index >= count;
                 index << 1 | u32::from(*polarity == Polarity::Negative)
@@ -30,7 +31,7 @@ fn walsh_codes(patterns: &[Pattern], count: u32, codes: &mut [u32]) -> bool {
                 slow = true;
                 0
             }
-        };
+        });
     }
     slow
 }
@@ -100,18 +101,24 @@ impl SimulatedModulator {
         // The common batch (Walsh halves only, all in range) in one branch-free pass, split
         // across the bench's threads; anything else takes the checking pass below.
         let patterns = &batch.patterns[..];
-        let mut codes = vec![0u32; patterns.len()];
-        let half = if patterns.len() >= PARALLEL_COMPILE_MIN {
-            patterns.len() / 2
+        let len = patterns.len();
+        let mut codes: Vec<u32> = Vec::with_capacity(len);
+        let half = if len >= PARALLEL_COMPILE_MIN {
+            len / 2
         } else {
             0
         };
-        let (codes_a, codes_b) = codes.split_at_mut(half);
-        let (mut slow_a, mut slow_b) = (false, false);
-        model.join(
-            || slow_a = walsh_codes(&patterns[..half], count, codes_a),
-            || slow_b = walsh_codes(&patterns[half..], count, codes_b),
+        let (codes_a, codes_b) = codes.spare_capacity_mut()[..len].split_at_mut(half);
+        let (slow_a, slow_b) = model.join(
+            || walsh_codes(&patterns[..half], count, codes_a),
+            || walsh_codes(&patterns[half..], count, codes_b),
         );
+        // SAFETY: `walsh_codes` wrote every one of the `len` spare slots (each half zips its
+        // codes with its patterns, and the halves cover all `len`).
+        #[allow(unsafe_code)]
+        unsafe {
+            codes.set_len(len);
+        }
         if !(slow_a || slow_b) {
             return Ok(Loaded {
                 codes,

@@ -730,6 +730,22 @@ fn fused_rows(
     e
 }
 
+/// The measured differences of rows in natural order into `image` (row i to pixel i).
+fn differences(measurements: &[[f64; 2]], i0: f64, capture: Capture, image: &mut [f64]) {
+    match capture {
+        Capture::Differential => {
+            for (x, &[plus, minus]) in image.iter_mut().zip(measurements) {
+                *x = plus - minus;
+            }
+        }
+        Capture::SingleEnded => {
+            for (x, &[plus, _]) in image.iter_mut().zip(measurements) {
+                *x = 2.0 * plus - i0;
+            }
+        }
+    }
+}
+
 /// Image-side work of [`fused_outputs`] for a scattered order: the measured differences to
 /// `image[order[r]]` (what [`fused_rows`] does when given the image).
 fn scatter_differences(
@@ -992,115 +1008,6 @@ impl EnergyLanes {
     }
 }
 
-/// Measured differences of rows `measurements` into `image` (row i to `image[i]`: natural
-/// halves) when given, and the normalised signals' energies against the noiseless rows read
-/// from D (`coefficients`) at `order`'s positions.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn full_rows_with(
-    means: WalshMeans,
-    coefficients: &[f64],
-    order: &[u32],
-    measurements: &[[f64; 2]],
-    i0: [f64; 2],
-    capture: Capture,
-    mut image: Option<&mut [f64]>,
-) -> Energies {
-    let Some(last) = coefficients.len().checked_sub(1) else {
-        return Energies::default();
-    };
-    let inv_i0 = [1.0 / i0[0], 1.0 / i0[1]];
-    let d0 = coefficients[0];
-    let differential = capture == Capture::Differential;
-    let (mut lanes, mut tail) = (EnergyLanes::default(), Energies::default());
-    let (mut dks, mut ds, mut refs) = ([0.0f64; GATHER], [0.0f64; GATHER], [0.0f64; GATHER]);
-    for (c, (order, rows)) in order
-        .chunks(GATHER)
-        .zip(measurements.chunks(GATHER))
-        .enumerate()
-    {
-        let len = order.len().min(rows.len());
-        let (dks, ds, refs) = (&mut dks[..len], &mut ds[..len], &mut refs[..len]);
-        // The look-ups first, in a loop of independent loads (see GATHER).
-        for (x, &k) in dks.iter_mut().zip(order) {
-            let k = (k as usize).min(last);
-            // SAFETY: k ≤ last < coefficients.len() by the clamp (the order is a checked
-            // permutation of 0..N², so the clamp never changes an index).
-            #[allow(unsafe_code)]
-            let v = unsafe { *coefficients.get_unchecked(k) };
-            *x = v;
-        }
-        // Plain loops, one quantity each, so each becomes vector code.
-        if differential {
-            for (d, &[plus, minus]) in ds.iter_mut().zip(rows) {
-                *d = plus - minus;
-            }
-            for (r, &dk) in refs.iter_mut().zip(&*dks) {
-                *r = means.current_a(d0, dk, false) - means.current_a(d0, dk, true);
-            }
-        } else {
-            for (d, &[plus, _]) in ds.iter_mut().zip(rows) {
-                *d = 2.0 * plus - i0[0];
-            }
-            for (r, &dk) in refs.iter_mut().zip(&*dks) {
-                *r = 2.0 * means.current_a(d0, dk, false) - i0[1];
-            }
-        }
-        if let Some(image) = image.as_deref_mut() {
-            image[c * GATHER..c * GATHER + len].copy_from_slice(ds);
-        }
-        // y = d/I₀ by a reciprocal: these feed only the signal SNR, where rounding is noise.
-        ds.iter_mut().for_each(|v| *v *= inv_i0[0]);
-        refs.iter_mut().for_each(|v| *v *= inv_i0[1]);
-        let (d4, r4) = (ds.chunks_exact(4), refs.chunks_exact(4));
-        for (&d, &r) in d4.remainder().iter().zip(r4.remainder()) {
-            tail.add(r, d);
-        }
-        for (d, r) in d4.zip(r4) {
-            lanes.add(r, d);
-        }
-    }
-    lanes.total().merge(tail)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn full_rows_avx2(
-    means: WalshMeans,
-    coefficients: &[f64],
-    order: &[u32],
-    measurements: &[[f64; 2]],
-    i0: [f64; 2],
-    capture: Capture,
-    image: Option<&mut [f64]>,
-) -> Energies {
-    full_rows_with(means, coefficients, order, measurements, i0, capture, image)
-}
-
-/// [`full_rows_with`] on the widest vector unit present (no fused multiply-adds: every path
-/// rounds alike).
-#[allow(clippy::too_many_arguments)]
-fn full_rows(
-    means: WalshMeans,
-    coefficients: &[f64],
-    order: &[u32],
-    measurements: &[[f64; 2]],
-    i0: [f64; 2],
-    capture: Capture,
-    image: Option<&mut [f64]>,
-) -> Energies {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked on the line above).
-        #[allow(unsafe_code)]
-        return unsafe {
-            full_rows_avx2(means, coefficients, order, measurements, i0, capture, image)
-        };
-    }
-    full_rows_with(means, coefficients, order, measurements, i0, capture, image)
-}
-
 /// The last pass of [`full_outputs`] over pixels `from..from + image.len()`: the image scaled
 /// as `reconstruct_into` does, the reference written from the weights (`exact`: copied from
 /// the image, whose measurements are the noiseless rows), and their energies.
@@ -1240,28 +1147,20 @@ fn full_outputs(
     let mut image = spent_diff_sq(model, count);
     let coefficients = std::mem::take(&mut model.diff);
     let model = &*model;
-    let c = &coefficients[..];
-    let signal = if natural {
+    // With every coefficient measured, the signal SNR is the image SNR (Parseval: the
+    // transform is orthogonal up to a factor N), so the rows need only their differences; the
+    // checked path computes both and a test holds them equal.
+    if natural {
         let h = count / 2;
         let (im_a, im_b) = image.split_at_mut(h);
-        let (o, ms) = (order, measurements);
-        let (a, b) = model.join(
-            || full_rows(means, c, &o[..h], &ms[..h], i0, capture, Some(im_a)),
-            || full_rows(means, c, &o[h..], &ms[h..], i0, capture, Some(im_b)),
+        let (ms_a, ms_b) = measurements.split_at(h);
+        model.join(
+            || differences(ms_a, i0[0], capture, im_a),
+            || differences(ms_b, i0[0], capture, im_b),
         );
-        a.merge(b)
     } else {
-        // A scattered order cannot be split by rows: one thread scatters the measured
-        // differences while the other sums the energies.
-        let image = &mut image;
-        model
-            .join(
-                || full_rows(means, c, order, measurements, i0, capture, None),
-                || scatter_differences(order, measurements, i0[0], capture, image),
-            )
-            .0
-    };
-    let signal_snr_db = signal.snr_db()?;
+        scatter_differences(order, measurements, i0[0], capture, &mut image);
+    }
     onepix_fwht::fwht_parallel(&mut image, model.threads_for(count)).ok()?;
     let inv_count = 1.0 / count as f64;
     // Differential: D_ref,k = g·D_k. Single-ended: 2·I⁺_k − I⁺₀ = g·D_k + (g·Σoff + I_bg + I_dark).
@@ -1276,6 +1175,7 @@ fn full_outputs(
     let exact = model.fidelity == Fidelity::Noiseless && !model.apply_read_out;
     // Zeroed allocations are lazily mapped zero pages: each thread faults in its own half.
     let mut reference = vec![0.0; count];
+    crate::mem::advise_huge_pages(&mut reference);
     let energies = {
         let h = count / 2;
         let (im_a, im_b) = image.split_at_mut(h);
@@ -1298,7 +1198,7 @@ fn full_outputs(
         image,
         reference,
         snr_db,
-        signal_snr_db,
+        signal_snr_db: snr_db,
     })
 }
 
