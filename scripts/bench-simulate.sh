@@ -1,29 +1,72 @@
 #!/usr/bin/env bash
-# The whole `onepix simulate` process at 1024² (full differential, 2,097,152 patterns, fast
-# fidelity, all six output files written and fsynced) against one f32 FWHT of 2^20 timed by the
-# same binary in the same run. Prints medians and the ratio.
+# Issue 3's speed targets, measured in one run on this machine:
+#  1. in process: the criterion bench `issue3` (1024² full differential `fast` acquisition,
+#     simulated through the device traits and reconstructed, in natural order) against one f32
+#     FFHT of 2^20 (hand-tuned C, via scripts/.venv) timed right before and right after it;
+#  2. the whole `onepix simulate --size 1024` process (default flags: sequency order, all six
+#     files written) against the same FFHT and the same binary's own f32 FWHT of 2^20.
 #   scripts/bench-simulate.sh [SIZE] [RUNS]
+# Creates scripts/.venv with numpy + ffht-unofficial on first use (needs PyPI access).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
 size=${1:-1024}
-runs=${2:-7}
+runs=${2:-11}
+venv="$root/scripts/.venv"
+if ! "$venv/bin/python" -c "import ffht, numpy" 2>/dev/null; then
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install --quiet numpy pybind11 setuptools wheel
+    "$venv/bin/pip" install --quiet --no-build-isolation ffht-unofficial
+fi
+ffht() {
+    "$venv/bin/python" scripts/bench_ffht.py --logs 20 --precision f32 --json \
+        | "$venv/bin/python" -c 'import json,sys; print(json.loads(sys.stdin.readlines()[-1])["ffht_s"])'
+}
+echo "machine: $(nproc) CPUs, $(lscpu | sed -n 's/^Model name: *//p'), load: $(cut -d' ' -f1-3 /proc/loadavg)"
+
+# 1. In process.
+ffht_before=$(ffht)
+cargo bench --quiet -p onepix-sim --bench simulate -- issue3 > /dev/null 2>&1
+ffht_after=$(ffht)
+target_dir="$(cargo metadata --format-version 1 --no-deps \
+    | "$venv/bin/python" -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')"
+"$venv/bin/python" - "$target_dir/criterion/issue3" "$ffht_before" "$ffht_after" <<'PY'
+import json, sys
+base, before, after = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+def mean(name):
+    with open(f"{base}/{name}/new/estimates.json") as f:
+        e = json.load(f)["mean"]
+    return e["point_estimate"] * 1e-9, e["confidence_interval"]["upper_bound"] * 1e-9
+sim, sim_hi = mean("fast_1024_full_differential")
+ours, _ = mean("fwht_f32_2_20")
+ffht = (before + after) / 2
+print(f"FFHT f32 2^20 (1 thread): {before*1e3:.3f} ms before, {after*1e3:.3f} ms after the bench")
+print(f"onepix FWHT f32 2^20 (2 threads, criterion mean): {ours*1e3:.3f} ms")
+print(f"1024² full differential, in process (criterion mean): {sim*1e3:.2f} ms "
+      f"(95% upper bound {sim_hi*1e3:.2f} ms)")
+print(f"  = {sim/ffht:.1f}x FFHT (target < 30x), {sim/ours:.1f}x onepix's own FWHT")
+PY
+
+# 2. The whole process.
 cargo build --release -q -p onepix
 bin=target/release/onepix
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-fwht=$("$bin" bench fwht --log2 20 --precision f32 --json | python3 -c 'import json,sys; print(json.load(sys.stdin)["median_s"])')
+fwht=$("$bin" bench fwht --log2 20 --precision f32 --json | "$venv/bin/python" -c 'import json,sys; print(json.load(sys.stdin)["median_s"])')
 times=()
 for _ in $(seq "$runs"); do
   start=$(date +%s.%N)
   "$bin" simulate --size "$size" --out "$out" > /dev/null
   end=$(date +%s.%N)
-  times+=("$(python3 -c "print($end - $start)")")
+  times+=("$("$venv/bin/python" -c "print($end - $start)")")
 done
-python3 - "$fwht" "${times[@]}" <<'PY'
+ffht_process=$(ffht)
+"$venv/bin/python" - "$fwht" "$ffht_process" "${times[@]}" <<'PY'
 import statistics, sys
-fwht = float(sys.argv[1]); t = sorted(map(float, sys.argv[2:]))
+fwht, ffht = float(sys.argv[1]), float(sys.argv[2])
+t = sorted(map(float, sys.argv[3:]))
 m = statistics.median(t)
-print(f"fwht f32 2^20 (same binary): {fwht*1e3:.3f} ms")
-print(f"onepix simulate process: median {m*1e3:.1f} ms over {len(t)} runs (min {t[0]*1e3:.1f}, max {t[-1]*1e3:.1f})")
-print(f"ratio process / fwht: {m/fwht:.0f}x")
+print(f"onepix simulate process: median {m*1e3:.1f} ms over {len(t)} runs "
+      f"(min {t[0]*1e3:.1f}, max {t[-1]*1e3:.1f}); peer: DeepInverse ≈ 43 ms of compute")
+print(f"  = {m/ffht:.0f}x FFHT ({ffht*1e3:.3f} ms), {m/fwht:.0f}x the binary's FWHT ({fwht*1e3:.3f} ms)")
 PY

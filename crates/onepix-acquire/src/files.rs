@@ -269,20 +269,21 @@ pub(crate) fn sync_dir(dir: &Path) {
 
 /// Autoscale an image to 8 bits: min → 0, max → 255 (a constant image is mid-grey, NaN → 0).
 pub fn autoscale_8bit(image: &[f64]) -> Vec<u8> {
-    // Non-finite values become NaN, which `min`/`max` skip: a branch-free fold in eight
-    // lanes that vectorises (the filtered fold it replaced was a tenth of `onepix simulate`).
-    let finite = |v: f64| if v.is_finite() { v } else { f64::NAN };
+    // Eight lanes of branch-free compares that skip non-finite values: this vectorises (the
+    // filtered fold it replaced was a tenth of `onepix simulate`).
     let (mut lo, mut hi) = ([f64::INFINITY; 8], [f64::NEG_INFINITY; 8]);
     let chunks = image.chunks_exact(8);
-    for &v in chunks.remainder() {
-        lo[0] = lo[0].min(finite(v));
-        hi[0] = hi[0].max(finite(v));
-    }
+    let tail = chunks.remainder();
     for c in chunks {
         for j in 0..8 {
-            lo[j] = lo[j].min(finite(c[j]));
-            hi[j] = hi[j].max(finite(c[j]));
+            let (v, ok) = (c[j], c[j].is_finite());
+            lo[j] = if ok && v < lo[j] { v } else { lo[j] };
+            hi[j] = if ok && v > hi[j] { v } else { hi[j] };
         }
+    }
+    for &v in tail.iter().filter(|v| v.is_finite()) {
+        lo[0] = lo[0].min(v);
+        hi[0] = hi[0].max(v);
     }
     let lo = lo.into_iter().fold(f64::INFINITY, f64::min);
     let hi = hi.into_iter().fold(f64::NEG_INFINITY, f64::max);
@@ -294,10 +295,11 @@ pub fn autoscale_8bit(image: &[f64]) -> Vec<u8> {
     image
         .iter()
         .map(|&v| {
-            // x ∈ [0, 255]: adding ½ and truncating rounds half up, as `round` does for x ≥ 0,
-            // without a libm call per pixel; NaN (non-finite input) casts to 0.
-            let x = (finite(v) - lo) * scale;
-            (x.clamp(0.0, 255.0) + 0.5) as u8
+            // Non-finite → 0. For x ∈ [0, 255], x + 2⁵² rounds x to the nearest integer (ties to
+            // even) into the low mantissa bits: the rounding without a libm call or a
+            // saturating conversion per pixel, so the loop vectorises.
+            let x = if v.is_finite() { (v - lo) * scale } else { 0.0 };
+            (x.clamp(0.0, 255.0) + 4_503_599_627_370_496.0).to_bits() as u8
         })
         .collect()
 }

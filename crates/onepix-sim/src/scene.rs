@@ -557,8 +557,15 @@ mod phantom {
         Intersect(Vec<Shape>),
     }
 
+    /// √(x² + y²) for the unit square's coordinates: no overflow to guard against, so not
+    /// `hypot` (a libm call that was a fifth of rendering a phantom).
+    #[inline(always)]
+    fn length(x: f64, y: f64) -> f64 {
+        (x * x + y * y).sqrt()
+    }
+
     fn box_sdf(dx: f64, dy: f64) -> f64 {
-        dx.max(0.0).hypot(dy.max(0.0)) + dx.max(dy).min(0.0)
+        length(dx.max(0.0), dy.max(0.0)) + dx.max(dy).min(0.0)
     }
 
     impl Shape {
@@ -595,16 +602,16 @@ mod phantom {
                     let v = -px * sin + py * cos;
                     box_sdf(u.abs() - hx, v.abs() - hy)
                 }
-                Shape::Disc { cx, cy, r } => (x - cx).hypot(y - cy) - r,
+                Shape::Disc { cx, cy, r } => length(x - cx, y - cy) - r,
                 Shape::Ring {
                     cx,
                     cy,
                     r,
                     half_width,
-                } => ((x - cx).hypot(y - cy) - r).abs() - half_width,
+                } => (length(x - cx, y - cy) - r).abs() - half_width,
                 Shape::Star { cx, cy, r, spokes } => {
                     let (px, py) = (x - cx, y - cy);
-                    let rho = px.hypot(py);
+                    let rho = length(px, py);
                     let rim = rho - r;
                     if rim > 0.0 {
                         return rim;

@@ -730,6 +730,30 @@ fn fused_rows(
     e
 }
 
+/// The measured differences of the rows whose pattern falls in `offset..offset +
+/// part.len()` into `part` (pattern k to `part[k − offset]`); the others are skipped without a
+/// branch, which in a scattered order would be mispredicted half the time.
+fn scatter_into(
+    order: &[u32],
+    measurements: &[[f64; 2]],
+    i0: f64,
+    capture: Capture,
+    part: &mut [f64],
+    offset: usize,
+) {
+    let len = part.len();
+    let mut spill = 0.0;
+    for (&k, &[plus, minus]) in order.iter().zip(measurements) {
+        let j = (k as usize).wrapping_sub(offset);
+        let d = match capture {
+            Capture::Differential => plus - minus,
+            Capture::SingleEnded => 2.0 * plus - i0,
+        };
+        let slot = if j < len { &mut part[j] } else { &mut spill };
+        *slot = d;
+    }
+}
+
 /// The measured differences of rows in natural order into `image` (row i to pixel i).
 fn differences(measurements: &[[f64; 2]], i0: f64, capture: Capture, image: &mut [f64]) {
     match capture {
@@ -1159,7 +1183,14 @@ fn full_outputs(
             || differences(ms_b, i0[0], capture, im_b),
         );
     } else {
-        scatter_differences(order, measurements, i0[0], capture, &mut image);
+        // Split by destination: each thread reads every row and writes those that land in its
+        // half of the image (the reads are sequential, the random writes are what cost).
+        let h = count / 2;
+        let (im_a, im_b) = image.split_at_mut(h);
+        model.join(
+            || scatter_into(order, measurements, i0[0], capture, im_a, 0),
+            || scatter_into(order, measurements, i0[0], capture, im_b, h),
+        );
     }
     onepix_fwht::fwht_parallel(&mut image, model.threads_for(count)).ok()?;
     let inv_count = 1.0 / count as f64;

@@ -42,7 +42,6 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         .light
         .bench_settings(&args.scene, load_extras(args)?, args.real_time);
     let config = bench_config(&settings, n, Path::new(".")).map_err(input)?;
-    eprintln!("config {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
     let capture = if args.single_ended {
         Capture::SingleEnded
     } else {
@@ -97,7 +96,6 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             .map_err(|e| CliError::Runtime(e.into()))?
     };
 
-    eprintln!("simulated {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
     output::ensure_dir(&args.out)?;
     // Same seed, same bytes: the files can be regenerated from run.json, so they are written
     // atomically but not fsynced (docs/decisions.md); side by side, the encoders overlap.
@@ -107,31 +105,11 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
     let w = &writer;
     std::thread::scope(|scope| -> Result<(), CliError> {
         let writers = [
-            scope.spawn(move || {
-                let t = Instant::now();
-                let r = w.image_npy(&out.join("image.npy"), n, image);
-                eprintln!("npy {:.1}", t.elapsed().as_secs_f64() * 1e3);
-                r
-            }),
-            scope.spawn(move || {
-                let t = Instant::now();
-                let r = w.image_tiff(&out.join("image.tiff"), n, image);
-                eprintln!("tiff {:.1}", t.elapsed().as_secs_f64() * 1e3);
-                r
-            }),
-            scope.spawn(move || {
-                let t = Instant::now();
-                let r = w.image_png(&out.join("image.png"), n, image);
-                eprintln!("png {:.1}", t.elapsed().as_secs_f64() * 1e3);
-                r
-            }),
+            scope.spawn(move || w.image_npy(&out.join("image.npy"), n, image)),
+            scope.spawn(move || w.image_tiff(&out.join("image.tiff"), n, image)),
+            scope.spawn(move || w.image_png(&out.join("image.png"), n, image)),
             scope.spawn(move || w.image_npy(&out.join("reference.npy"), n, reference)),
-            scope.spawn(move || {
-                let t = Instant::now();
-                let r = w.measurements_npy(&out.join("measurements.npy"), rows);
-                eprintln!("meas {:.1}", t.elapsed().as_secs_f64() * 1e3);
-                r
-            }),
+            scope.spawn(move || w.measurements_npy(&out.join("measurements.npy"), rows)),
         ];
         for writer in writers {
             writer
@@ -140,7 +118,6 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         }
         Ok(())
     })?;
-    eprintln!("written {:.1} ms", started.elapsed().as_secs_f64() * 1e3);
     let run = serde_json::json!({
         "onepix_version": env!("CARGO_PKG_VERSION"),
         "kind": "simulated",
