@@ -382,6 +382,19 @@ mod tests {
     }
 
     #[test]
+    fn reproducible_writes_the_same_bytes_atomically() {
+        let dir = tempfile::tempdir().unwrap();
+        let rows = [[1.0, 2.0], [3.0, 4.5], [-1.0, 0.0]];
+        let (a, b) = (dir.path().join("a.npy"), dir.path().join("b.npy"));
+        Writer::new().measurements_npy(&a, &rows).unwrap();
+        Writer::reproducible().measurements_npy(&b, &rows).unwrap();
+        // Overwriting replaces the file whole.
+        Writer::reproducible().measurements_npy(&b, &rows).unwrap();
+        assert_eq!(fs::read(&a).unwrap(), fs::read(&b).unwrap());
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 2);
+    }
+
+    #[test]
     fn failed_write_leaves_neither_file_nor_temp() {
         let dir = tempfile::tempdir().unwrap();
         let w = Writer::with_faults(Arc::new(Full));

@@ -32,4 +32,4 @@ pub use model::{FAST_GAUSSIAN_MIN_PHOTONS, PAPER_MAX_SIZE};
 pub use modulator::SimulatedModulator;
 pub use rng::POISSON_EXACT_MAX;
 pub use scene::Scene;
-pub use simulate::{simulate, SimulationPlan, SimulationResult};
+pub use simulate::{simulate, simulate_then, SimulationPlan, SimulationResult};

@@ -355,6 +355,21 @@ fn take_rows(
 /// Differential sequence per pattern k: H⁺_k then H⁻_k, the pair repeated `averages` times;
 /// single-ended: H⁺_k only. `Auto` resolves over this plan's measurements.
 pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<SimulationResult, SimError> {
+    simulate_then(config, plan, |_, _| ()).map(|(result, ())| result)
+}
+
+/// [`simulate`], handing the finished acquisition (order, measurements) to `sink` while the
+/// images are reconstructed — a caller writing the measurements to disk does so meanwhile —
+/// and returning what `sink` returned beside the result.
+pub fn simulate_then<R, S>(
+    config: &BenchConfig,
+    plan: &SimulationPlan,
+    sink: S,
+) -> Result<(SimulationResult, R), SimError>
+where
+    R: Send,
+    S: FnOnce(&[u32], &[[f64; 2]]) -> R + Send,
+{
     let started = Instant::now();
     let n = plan.size;
     if config.scene.size() != n {
@@ -383,7 +398,8 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
     // The whole run on the bench's threads: their joins then hand work over by stealing,
     // without a sleeping caller to wake per upload.
     let pool = bench.model().pool.clone();
-    let run = move || -> Result<SimulationResult, SimError> {
+    let inner_pool = pool.clone();
+    let run = move || -> Result<(SimulationResult, R), SimError> {
         let (mut dmd, mut det) = bench.pair();
 
         let per_pattern = polarities * plan.averages as usize;
@@ -511,26 +527,35 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
         drop((dmd, det));
         let fidelity = bench.fidelity();
         let natural = matches!(plan.ordering, Ordering::Natural);
-        let out = match bench.into_model() {
-            Ok(mut model) => {
-                let fused = if measurements.len() == n * n {
-                    full_outputs(&mut model, n, &order, &measurements, plan.capture, natural)
-                } else {
-                    fused_outputs(&mut model, n, &order, &measurements, plan.capture, natural)
-                };
-                match fused {
-                    Some(out) => out,
-                    // Non-finite or extreme values: the checked path reports what is wrong or
-                    // copes. The model's coefficients may be spent: rebuild them.
-                    None => {
-                        let model = Model::new(config, None)?;
-                        checked_outputs(&model, n, &order, &measurements, plan.capture)?
+        let (rows, codes) = (&measurements[..], &order[..]);
+        let outputs = move || -> Result<Outputs, SimError> {
+            Ok(match bench.into_model() {
+                Ok(mut model) => {
+                    let fused = if rows.len() == n * n {
+                        full_outputs(&mut model, n, codes, rows, plan.capture, natural)
+                    } else {
+                        fused_outputs(&mut model, n, codes, rows, plan.capture, natural)
+                    };
+                    match fused {
+                        Some(out) => out,
+                        // Non-finite or extreme values: the checked path reports what is wrong
+                        // or copes. The model's coefficients may be spent: rebuild them.
+                        None => {
+                            let model = Model::new(config, None)?;
+                            checked_outputs(&model, n, codes, rows, plan.capture)?
+                        }
                     }
                 }
-            }
-            Err(bench) => checked_outputs(bench.model(), n, &order, &measurements, plan.capture)?,
+                Err(bench) => checked_outputs(bench.model(), n, codes, rows, plan.capture)?,
+            })
         };
-        Ok(SimulationResult {
+        // The caller's use of the measurements (writing them, say) beside the reconstruction.
+        let (out, sunk) = match &inner_pool {
+            Some(pool) => pool.join(outputs, || sink(codes, rows)),
+            None => (outputs(), sink(codes, rows)),
+        };
+        let out = out?;
+        let result = SimulationResult {
             snr_db: out.snr_db,
             signal_snr_db: out.signal_snr_db,
             order,
@@ -542,7 +567,8 @@ pub fn simulate(config: &BenchConfig, plan: &SimulationPlan) -> Result<Simulatio
             fidelity_requested: config.fidelity,
             patterns_projected: total,
             elapsed_s: started.elapsed().as_secs_f64(),
-        })
+        };
+        Ok((result, sunk))
     };
     match pool {
         Some(pool) => pool.install(run),
@@ -1323,6 +1349,20 @@ mod tests {
                 "{label}"
             );
         }
+    }
+
+    #[test]
+    fn simulate_then_hands_over_the_rows_it_returns() {
+        let c = config(Scene::phantom("logo", 256).unwrap());
+        let p = SimulationPlan {
+            ordering: Ordering::Sequency,
+            ..plan(256)
+        };
+        let (r, (order, rows)) =
+            simulate_then(&c, &p, |order, rows| (order.to_vec(), rows.to_vec())).unwrap();
+        assert_eq!(order, r.order);
+        assert_eq!(bits(&rows), bits(&r.measurements));
+        assert_eq!(bits(&simulate(&c, &p).unwrap().measurements), bits(&rows));
     }
 
     #[test]

@@ -8,7 +8,7 @@ use onepix_acquire::files::Writer;
 use onepix_core::reconstruct::Capture;
 use onepix_cs::{Budget, Method, NoiseModel};
 use onepix_rig::bench_config;
-use onepix_sim::{simulate, Extras, SimulationPlan};
+use onepix_sim::{simulate_then, Extras, SimulationPlan};
 use std::path::Path;
 use std::time::Instant;
 
@@ -55,7 +55,17 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
         averages: args.averages,
     };
     let method = super::reconstruct::parse_method(&args.reconstruction)?;
-    let mut result = simulate(&config, &plan).map_err(input)?;
+    output::ensure_dir(&args.out)?;
+    // Same seed, same bytes: the files can be regenerated from run.json, so they are written
+    // atomically but not fsynced (docs/decisions.md). The measurements are written while the
+    // simulator reconstructs the images, the other files side by side after.
+    let writer = Writer::reproducible();
+    let rows_path = args.out.join("measurements.npy");
+    let (mut result, rows_written) = simulate_then(&config, &plan, |_, rows| {
+        writer.measurements_npy(&rows_path, rows)
+    })
+    .map_err(input)?;
+    rows_written?;
     let cs_report = if method == Method::Fwht {
         serde_json::json!({"method": "fwht"})
     } else {
@@ -96,12 +106,8 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             .map_err(|e| CliError::Runtime(e.into()))?
     };
 
-    output::ensure_dir(&args.out)?;
-    // Same seed, same bytes: the files can be regenerated from run.json, so they are written
-    // atomically but not fsynced (docs/decisions.md); side by side, the encoders overlap.
-    let writer = Writer::reproducible();
     let out = &args.out;
-    let (image, reference, rows) = (&result.image, &result.reference, &result.measurements);
+    let (image, reference) = (&result.image, &result.reference);
     let w = &writer;
     std::thread::scope(|scope| -> Result<(), CliError> {
         let writers = [
@@ -109,7 +115,6 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             scope.spawn(move || w.image_tiff(&out.join("image.tiff"), n, image)),
             scope.spawn(move || w.image_png(&out.join("image.png"), n, image)),
             scope.spawn(move || w.image_npy(&out.join("reference.npy"), n, reference)),
-            scope.spawn(move || w.measurements_npy(&out.join("measurements.npy"), rows)),
         ];
         for writer in writers {
             writer
