@@ -745,9 +745,14 @@ impl Model {
             self.fill_serial(loaded, codes, seq0, counter0, factors, out);
             return;
         }
-        // Halves split at a counter that starts a normal block, so neither discards draws.
+        // Halves split at a counter that starts a normal block, so neither discards draws;
+        // each half splits again down to PARALLEL_FILL_MIN, so a thread that finishes other work
+        // (the next upload) can steal pieces of this one.
         let at = ((counter0 + len as u64 / 2).div_ceil(BLOCK_LEN) * BLOCK_LEN - counter0) as usize;
-        let at = at.min(len);
+        if at == 0 || at >= len {
+            self.fill_serial(loaded, codes, seq0, counter0, factors, out);
+            return;
+        }
         let (codes_a, codes_b) = codes.split_at(at);
         let (out_a, out_b) = out.split_at_mut(at);
         let (factors_a, factors_b) = match factors {
@@ -759,9 +764,9 @@ impl Model {
         };
         let off = at as u64;
         self.join(
-            || self.fill_serial(loaded, codes_a, seq0, counter0, factors_a, out_a),
+            || self.fill(loaded, codes_a, seq0, counter0, factors_a, out_a),
             || {
-                self.fill_serial(
+                self.fill(
                     loaded,
                     codes_b,
                     seq0 + off,
