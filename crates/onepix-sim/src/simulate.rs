@@ -1058,107 +1058,75 @@ impl EnergyLanes {
     }
 }
 
-/// The last pass of [`full_outputs`] over pixels `from..from + image.len()`: the image scaled
-/// as `reconstruct_into` does, the reference written from the weights (`exact`: copied from
-/// the image, whose measurements are the noiseless rows), and their energies.
-#[inline(always)]
-fn full_pixels_with(
-    model: &Model,
-    from: usize,
-    image: &mut [f64],
-    reference: &mut [f64],
-    (i0, inv_count): ([f64; 2], f64),
-    (ref_scale, ref_dc): (f64, f64),
+/// The last pass of [`full_outputs`]: what it needs besides the pixels.
+#[derive(Clone, Copy)]
+struct PixelPass<'a> {
+    model: &'a Model,
+    /// Measured and noiseless I₀.
+    i0: [f64; 2],
+    /// 1/N².
+    inv_count: f64,
+    /// g/I₀ of the noiseless rows: reference = weights · `ref_scale` …
+    ref_scale: f64,
+    /// … plus this at pixel 0 (single-ended capture).
+    ref_dc: f64,
+    /// The measurements are the noiseless rows: the reference is the image, copied.
     exact: bool,
-) -> Energies {
-    const CHUNK: usize = 2048;
-    let (mut lanes, mut tail) = (EnergyLanes::default(), Energies::default());
-    for (c, (x, r)) in image
-        .chunks_mut(CHUNK)
-        .zip(reference.chunks_mut(CHUNK))
-        .enumerate()
-    {
-        // Divide, not multiply by 1/I₀: bit-identical to onepix-core's reconstruct_into.
-        x.iter_mut().for_each(|v| *v = *v / i0[0] * inv_count);
-        let at = from + c * CHUNK;
-        if exact {
-            r.copy_from_slice(x);
-        } else {
-            model.weight_diff(at, r);
-            r.iter_mut().for_each(|v| *v *= ref_scale);
-            if at == 0 {
-                r[0] += ref_dc;
+}
+
+impl PixelPass<'_> {
+    /// Pixels `from..from + image.len()`: the image scaled as `reconstruct_into` does, the
+    /// reference written from the weights (or copied), and their energies.
+    #[inline(always)]
+    fn run_with(&self, from: usize, image: &mut [f64], reference: &mut [f64]) -> Energies {
+        const CHUNK: usize = 2048;
+        let (mut lanes, mut tail) = (EnergyLanes::default(), Energies::default());
+        for (c, (x, r)) in image
+            .chunks_mut(CHUNK)
+            .zip(reference.chunks_mut(CHUNK))
+            .enumerate()
+        {
+            // Divide, not multiply by 1/I₀: bit-identical to onepix-core's reconstruct_into.
+            x.iter_mut()
+                .for_each(|v| *v = *v / self.i0[0] * self.inv_count);
+            let at = from + c * CHUNK;
+            if self.exact {
+                r.copy_from_slice(x);
+            } else {
+                self.model.weight_diff(at, r);
+                r.iter_mut().for_each(|v| *v *= self.ref_scale);
+                if at == 0 {
+                    r[0] += self.ref_dc;
+                }
+            }
+            let (xc, rc) = (x.chunks_exact(4), r.chunks_exact(4));
+            for (&xv, &rv) in xc.remainder().iter().zip(rc.remainder()) {
+                tail.add(rv, xv);
+            }
+            for (x4, r4) in xc.zip(rc) {
+                lanes.add(r4, x4);
             }
         }
-        let (xc, rc) = (x.chunks_exact(4), r.chunks_exact(4));
-        for (&xv, &rv) in xc.remainder().iter().zip(rc.remainder()) {
-            tail.add(rv, xv);
-        }
-        for (x4, r4) in xc.zip(rc) {
-            lanes.add(r4, x4);
-        }
+        lanes.total().merge(tail)
     }
-    lanes.total().merge(tail)
-}
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn full_pixels_avx2(
-    model: &Model,
-    from: usize,
-    image: &mut [f64],
-    reference: &mut [f64],
-    scales: ([f64; 2], f64),
-    reference_scales: (f64, f64),
-    exact: bool,
-) -> Energies {
-    full_pixels_with(
-        model,
-        from,
-        image,
-        reference,
-        scales,
-        reference_scales,
-        exact,
-    )
-}
-
-/// [`full_pixels_with`] on the widest vector unit present (no fused multiply-adds: every
-/// path rounds alike).
-fn full_pixels(
-    model: &Model,
-    from: usize,
-    image: &mut [f64],
-    reference: &mut [f64],
-    scales: ([f64; 2], f64),
-    reference_scales: (f64, f64),
-    exact: bool,
-) -> Energies {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked on the line above).
-        #[allow(unsafe_code)]
-        return unsafe {
-            full_pixels_avx2(
-                model,
-                from,
-                image,
-                reference,
-                scales,
-                reference_scales,
-                exact,
-            )
-        };
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&self, from: usize, image: &mut [f64], reference: &mut [f64]) -> Energies {
+        self.run_with(from, image, reference)
     }
-    full_pixels_with(
-        model,
-        from,
-        image,
-        reference,
-        scales,
-        reference_scales,
-        exact,
-    )
+
+    /// [`Self::run_with`] on the widest vector unit present (no fused multiply-adds: every
+    /// path rounds alike).
+    fn run(&self, from: usize, image: &mut [f64], reference: &mut [f64]) -> Energies {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            #[allow(unsafe_code)]
+            return unsafe { self.run_avx2(from, image, reference) };
+        }
+        self.run_with(from, image, reference)
+    }
 }
 
 /// The outputs of a full-sampling plan (every pattern once, any order): one transform.
@@ -1226,10 +1194,16 @@ fn full_outputs(
         Capture::Differential => 0.0,
         Capture::SingleEnded => (g * means.off_sum + means.background_a + means.dark_a) / i0[1],
     };
-    let scales = ((i0, inv_count), (g / i0[1], ref_dc));
-    // Noiseless with an ideal read-out measured the reference rows themselves: the reference
-    // is then the image, bit for bit (an SNR of +∞, not the ≈300 dB of rounding).
-    let exact = model.fidelity == Fidelity::Noiseless && !model.apply_read_out;
+    let pass = PixelPass {
+        model,
+        i0,
+        inv_count,
+        ref_scale: g / i0[1],
+        ref_dc,
+        // Noiseless with an ideal read-out measured the reference rows themselves: the
+        // reference is then the image, bit for bit (an SNR of +∞, not the ≈300 dB of rounding).
+        exact: model.fidelity == Fidelity::Noiseless && !model.apply_read_out,
+    };
     // Zeroed allocations are lazily mapped zero pages: each thread faults in its own half.
     let mut reference = vec![0.0; count];
     crate::mem::advise_huge_pages(&mut reference);
@@ -1237,10 +1211,7 @@ fn full_outputs(
         let h = count / 2;
         let (im_a, im_b) = image.split_at_mut(h);
         let (rf_a, rf_b) = reference.split_at_mut(h);
-        let (a, b) = model.join(
-            || full_pixels(model, 0, im_a, rf_a, scales.0, scales.1, exact),
-            || full_pixels(model, h, im_b, rf_b, scales.0, scales.1, exact),
-        );
+        let (a, b) = model.join(|| pass.run(0, im_a, rf_a), || pass.run(h, im_b, rf_b));
         a.merge(b)
     };
     let snr_db = energies
