@@ -197,7 +197,7 @@ fn squared_weight_scale(o: &[f64], fill: f64, contrast: Option<f64>) -> Option<f
 
 /// The arithmetic of `fast` for Walsh halves, hoisted out of the model: what
 /// [`Model::sums`] and the Gaussian case of `Model::fast_value` compute, bit for bit, as plain
-/// loops that vectorise (compiled twice: baseline and AVX2).
+/// loops that vectorise (compiled for the baseline, AVX2 and AVX-512).
 struct FastKernel<'a> {
     d: &'a [f64],
     d2: &'a [f64],
@@ -216,29 +216,6 @@ struct FastKernel<'a> {
 }
 
 impl FastKernel<'_> {
-    /// `(A, A₂)` of Walsh code `code` (as [`Model::sums`]).
-    #[inline(always)]
-    fn sums(&self, code: u32) -> (f64, f64) {
-        // Clamped, so the look-ups need no bounds check (codes are validated at load).
-        let k = ((code >> 1) as usize).min(self.d.len() - 1);
-        let negative = code & 1 == 1;
-        // c₀ + (−c_k) is bit-identical to c₀ − c_k.
-        let ck = if negative { -self.d[k] } else { self.d[k] };
-        let dk = 0.5 * (self.c0 + ck);
-        let d2k = match self.scale {
-            Some(s) => s * dk,
-            None => {
-                let k2 = k.min(self.d2.len() - 1);
-                let c2k = if negative { -self.d2[k2] } else { self.d2[k2] };
-                0.5 * (self.c20 + c2k)
-            }
-        };
-        (
-            (self.off_sum + dk).max(0.0),
-            (self.off_sq_sum + d2k).max(0.0),
-        )
-    }
-
     /// ±D_k and ±D₂_k of every code into `ck`, `c2k` (the look-ups apart, in a loop of
     /// independent loads: in a scattered order each is a cache miss, and so many are in flight
     /// at once), then the Gaussian-case value of every code into `values` in a branch-free loop
@@ -914,7 +891,7 @@ impl Model {
                 for (i, ((v, &code), &zi)) in
                     values.iter_mut().zip(codes).zip(&*normals).enumerate()
                 {
-                    let (a, a2) = kernel.sums(code);
+                    let (a, a2) = self.sums(code, &Loaded::default());
                     *v = self.fast_value(a, a2, 1.0, zi, counter0 + base + i as u64);
                 }
             }
@@ -1002,6 +979,72 @@ impl Model {
 mod tests {
     use super::*;
     use crate::bench::test_util::*;
+
+    #[test]
+    fn the_fast_walsh_loop_equals_the_general_loop_bit_for_bit() {
+        // 64²: a pool and split generation; 1e-15 W with a gray scene: dim measurements (the
+        // scaled-Poisson branch); scattered codes in a length no chunk size divides.
+        let n = 64;
+        for (power_w, binary) in [(1e-15, false), (42.49e-6, false), (1e-6, true)] {
+            let scene = if binary {
+                Scene::new(
+                    n,
+                    (0..n * n)
+                        .map(|p| f64::from(u8::from(p % 3 == 0)))
+                        .collect(),
+                )
+                .unwrap()
+            } else {
+                gray_scene(n)
+            };
+            let mut c = config(scene);
+            c.source_power_w = power_w;
+            c.fidelity = Fidelity::Fast;
+            let model = Model::new(&c, None).unwrap();
+            let len = 3 * FAST_CHUNK + 77;
+            let codes: Vec<u32> = (0..len as u32)
+                .map(|i| (i.wrapping_mul(2_654_435_761) >> 7) % (2 * (n * n) as u32))
+                .collect();
+            let loaded = Loaded {
+                codes: codes.clone(),
+                masks: Vec::new(),
+            };
+            let dim = codes
+                .iter()
+                .filter(|&&code| {
+                    let (a, a2) = model.sums(code, &loaded);
+                    model.photons_per_weight * a < FAST_GAUSSIAN_MIN_PHOTONS && a2 > 0.0
+                })
+                .count();
+            assert_eq!(dim > 0, power_w < 1e-12, "{power_w} W: {dim} dim");
+            assert_eq!(model.diff_sq_scale.is_some(), binary);
+            let (seq0, counter0) = (11, 3 * BLOCK_LEN);
+            let mut fast = vec![MaybeUninit::uninit(); len];
+            model.fill(&loaded, &codes, seq0, counter0, None, &mut fast);
+            let mut general = vec![MaybeUninit::uninit(); len];
+            let mut z = BlockNormals::new(model.normal_key, counter0);
+            model.fill_with(
+                &loaded,
+                &codes,
+                seq0,
+                counter0,
+                None,
+                &mut general,
+                |m, _, a, a2, f, c| m.fast_value(a, a2, f, z.next(), c),
+            );
+            for (i, (f, g)) in fast.iter().zip(&general).enumerate() {
+                // SAFETY (test): both fills write every slot.
+                #[allow(unsafe_code)]
+                let (f, g) = unsafe { (f.assume_init(), g.assume_init()) };
+                assert_eq!(f.sequence, g.sequence);
+                assert_eq!(
+                    f.value.to_bits(),
+                    g.value.to_bits(),
+                    "{power_w} W sample {i}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn signed_lookups_match_the_scalar_path_bit_for_bit() {
