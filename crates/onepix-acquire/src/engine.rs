@@ -1697,6 +1697,41 @@ mod tests {
     }
 
     #[test]
+    fn a_damaged_run_json_hides_neither_the_other_runs_nor_recovery() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = RunStore::open(dir.path()).unwrap();
+        let done = run_with(&store, Plan::new(N), 16, options(1 << 16), plain);
+        let v = Plan::new(N).validate(&m_info(), &d_info()).unwrap();
+        let mut handle = store.create(&v).unwrap();
+        handle.set_state(RunState::Running).unwrap();
+        let crashed = handle.id().clone();
+        drop(handle);
+        let damaged = store.create(&v).unwrap().id().clone();
+        std::fs::write(
+            dir.path().join(damaged.as_str()).join("run.json"),
+            b"{ not json",
+        )
+        .unwrap();
+        // The damaged run is reported, the others listed and recovered.
+        let scan = store.scan().unwrap();
+        let ids: Vec<RunId> = scan.runs.iter().map(|r| r.id.clone()).collect();
+        assert_eq!(ids, vec![done.id().clone(), crashed.clone()]);
+        assert_eq!(scan.unreadable.len(), 1);
+        assert!(
+            matches!(&scan.unreadable[0], StoreError::Corrupt { path, .. }
+            if path.to_string_lossy().contains(damaged.as_str()))
+        );
+        assert_eq!(store.list().unwrap().len(), 2);
+        assert_eq!(store.recover().unwrap(), vec![crashed.clone()]);
+        assert_eq!(
+            store.get(crashed.as_str()).unwrap().state,
+            RunState::Interrupted
+        );
+        // Its files are left alone for a person to inspect.
+        assert!(dir.path().join(damaged.as_str()).join("run.json").is_file());
+    }
+
+    #[test]
     fn time_series_writes_every_frame() {
         let dir = tempfile::tempdir().unwrap();
         let store = RunStore::open(dir.path()).unwrap();

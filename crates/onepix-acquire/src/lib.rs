@@ -29,5 +29,5 @@ pub use engine::{
 pub use plan::{FieldError, Plan, PlanError, ValidatedPlan};
 pub use store::{
     Counts, EndReason, FrameResult, Reconstruction, Results, RunHandle, RunId, RunRecord, RunState,
-    RunStore, StoreError,
+    RunStore, Scan, StoreError,
 };

@@ -283,6 +283,15 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
     }
 }
 
+/// What [`RunStore::scan`] found: the runs that read, and why the others did not.
+#[derive(Debug, Default)]
+pub struct Scan {
+    /// Readable runs, oldest first.
+    pub runs: Vec<RunRecord>,
+    /// One error per run directory whose `run.json` could not be read or parsed.
+    pub unreadable: Vec<StoreError>,
+}
+
 /// A data directory holding runs.
 #[derive(Debug, Clone)]
 pub struct RunStore {
@@ -371,7 +380,7 @@ impl RunStore {
     /// Mark every run not in a final state as `interrupted`; returns their ids.
     pub fn recover(&self) -> Result<Vec<RunId>, StoreError> {
         let mut marked = Vec::new();
-        for mut record in self.list()? {
+        for mut record in self.scan()?.runs {
             if record.state.is_final() {
                 continue;
             }
@@ -387,8 +396,16 @@ impl RunStore {
         Ok(marked)
     }
 
-    /// Every run with a readable `run.json`, oldest first (directories without one are skipped).
+    /// Every run with a readable `run.json`, oldest first (directories without one are skipped,
+    /// and so are runs whose `run.json` cannot be read: [`RunStore::scan`] names those).
     pub fn list(&self) -> Result<Vec<RunRecord>, StoreError> {
+        Ok(self.scan()?.runs)
+    }
+
+    /// Every run directory, oldest first: the records that read, and an error for each
+    /// `run.json` that does not (one damaged file must not hide the other runs, nor stop a
+    /// daemon from starting). Fails only if the store directory itself cannot be read.
+    pub fn scan(&self) -> Result<Scan, StoreError> {
         let mut ids = Vec::new();
         for entry in fs::read_dir(&self.dir).map_err(io_err(&self.dir))? {
             let entry = entry.map_err(io_err(&self.dir))?;
@@ -402,7 +419,14 @@ impl RunStore {
             }
         }
         ids.sort();
-        ids.iter().map(|id| self.get(id.as_str())).collect()
+        let mut scan = Scan::default();
+        for id in &ids {
+            match self.get(id.as_str()) {
+                Ok(record) => scan.runs.push(record),
+                Err(e) => scan.unreadable.push(e),
+            }
+        }
+        Ok(scan)
     }
 
     /// The record of run `id`.

@@ -173,11 +173,15 @@ impl AppState {
                 "runs interrupted by an earlier exit"
             );
         }
+        let scan = store
+            .scan()
+            .map_err(|e| crate::DaemonError::Store(e.to_string()))?;
+        for problem in &scan.unreadable {
+            // Served without it rather than not at all; the files stay for a person to look at.
+            tracing::warn!(error = %problem, "a stored run cannot be read and is not listed");
+        }
         let mut runs = BTreeMap::new();
-        for record in store
-            .list()
-            .map_err(|e| crate::DaemonError::Store(e.to_string()))?
-        {
+        for record in scan.runs {
             runs.insert(
                 record.id.clone(),
                 RunEntry {

@@ -341,6 +341,26 @@ async fn runs_survive_a_restart_and_shutdown_stops_the_running_run() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_damaged_run_json_does_not_stop_the_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = TestServer::start(dir.path(), sim_config(false), None).await;
+    let done = server.create(json!({"size": 16})).await;
+    server.wait_final(&done).await;
+    server.shutdown().await.unwrap();
+    // A run directory whose record was damaged (a disk error, a hand edit).
+    let damaged = dir.path().join("20990101t000000z-0001");
+    std::fs::create_dir_all(&damaged).unwrap();
+    std::fs::write(damaged.join("run.json"), b"{\"id\": ").unwrap();
+
+    let server = TestServer::start(dir.path(), sim_config(false), None).await;
+    assert_eq!(server.run(&done).await["state"], "completed");
+    let list: Value = server.get("/acquisitions").await.json().await.unwrap();
+    assert_eq!(list["runs"].as_array().unwrap().len(), 1, "{list}");
+    assert!(damaged.join("run.json").is_file());
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_error_is_problem_json_with_its_status() {
     let dir = tempfile::tempdir().unwrap();
     let server = TestServer::start(dir.path(), sim_config(false), None).await;
