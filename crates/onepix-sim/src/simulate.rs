@@ -508,12 +508,12 @@ where
                 }
             } else {
                 let dmd = &mut dmd;
-                let load_side = || match i + 1 < count {
-                    true => dmd
-                        .stop()
-                        .map_err(SimError::from)
-                        .and_then(|()| prepare(dmd, next, i + 1).map_err(SimError::from)),
-                    false => Ok(()),
+                let load_side = || -> Result<(), SimError> {
+                    if i + 1 < count {
+                        dmd.stop()?;
+                        prepare(dmd, next, i + 1)?;
+                    }
+                    Ok(())
                 };
                 let (read, load) = model.join(read_side, load_side);
                 read?;
