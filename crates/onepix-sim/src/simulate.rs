@@ -1337,6 +1337,27 @@ mod tests {
     }
 
     #[test]
+    fn real_time_uploads_give_the_same_samples_as_pipelined_ones() {
+        let mut c = config(gray_scene(8));
+        c.seed = 9;
+        c.pattern_memory = 24;
+        c.max_pattern_rate_hz = 1e6;
+        let fast = simulate(&c, &plan(8)).unwrap();
+        c.real_time = true;
+        let paced = simulate(&c, &plan(8)).unwrap();
+        assert_eq!(bits(&fast.measurements), bits(&paced.measurements));
+        assert_eq!(paced.patterns_projected, 128);
+        // Same at a size that runs on the bench's threads.
+        let mut c = config(Scene::phantom("logo", 256).unwrap());
+        c.pattern_memory = 1 << 14;
+        let one = simulate(&c, &plan(256)).unwrap();
+        c.pattern_memory = 1000;
+        let many = simulate(&c, &plan(256)).unwrap();
+        assert_eq!(bits(&one.measurements), bits(&many.measurements));
+        assert_eq!(one.image, many.image);
+    }
+
+    #[test]
     fn batching_does_not_change_a_bit() {
         let mut c = config(gray_scene(16));
         c.seed = 42;
