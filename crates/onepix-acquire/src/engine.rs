@@ -1634,14 +1634,27 @@ mod tests {
         );
     }
 
-    #[test]
-    fn recover_marks_running_runs_interrupted_with_raw_data_readable() {
+    /// A store holding one completed run and one left `running` (its handle is returned, so
+    /// the caller decides when the process "dies"), with the plan they were made from.
+    fn store_with_done_and_running() -> (
+        tempfile::TempDir,
+        RunStore,
+        RunOutcome,
+        crate::store::RunHandle,
+        crate::plan::ValidatedPlan,
+    ) {
         let dir = tempfile::tempdir().unwrap();
         let store = RunStore::open(dir.path()).unwrap();
         let done = run_with(&store, Plan::new(N), 16, options(1 << 16), plain);
         let v = Plan::new(N).validate(&m_info(), &d_info()).unwrap();
         let mut handle = store.create(&v).unwrap();
         handle.set_state(RunState::Running).unwrap();
+        (dir, store, done, handle, v)
+    }
+
+    #[test]
+    fn recover_marks_running_runs_interrupted_with_raw_data_readable() {
+        let (_dir, store, done, mut handle, _) = store_with_done_and_running();
         let rec = |seq: u64, walsh: u32, polarity| crate::raw::RawRecord {
             sequence: seq,
             value: if polarity == Polarity::Positive {
@@ -1698,12 +1711,7 @@ mod tests {
 
     #[test]
     fn a_damaged_run_json_hides_neither_the_other_runs_nor_recovery() {
-        let dir = tempfile::tempdir().unwrap();
-        let store = RunStore::open(dir.path()).unwrap();
-        let done = run_with(&store, Plan::new(N), 16, options(1 << 16), plain);
-        let v = Plan::new(N).validate(&m_info(), &d_info()).unwrap();
-        let mut handle = store.create(&v).unwrap();
-        handle.set_state(RunState::Running).unwrap();
+        let (dir, store, done, handle, v) = store_with_done_and_running();
         let crashed = handle.id().clone();
         drop(handle);
         let damaged = store.create(&v).unwrap().id().clone();
