@@ -652,17 +652,6 @@ impl Model {
         ((self.off_sum + d).max(0.0), (self.off_sq_sum + d2).max(0.0))
     }
 
-    /// A of Walsh half `k` (negative?) from D alone: what the reference rows need.
-    #[inline]
-    pub fn walsh_a(&self, d0: f64, dk: f64, negative: bool) -> f64 {
-        let d = if negative {
-            0.5 * (d0 - dk)
-        } else {
-            0.5 * (d0 + dk)
-        };
-        (self.off_sum + d).max(0.0)
-    }
-
     /// The mean current of a measurement with weight sum `a` (no drift, no read-out): the
     /// noiseless reference.
     #[inline]

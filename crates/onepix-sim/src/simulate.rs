@@ -714,6 +714,7 @@ fn fused_rows(
     reference: &mut [f64],
 ) -> Energies {
     let mut e = Energies::default();
+    let means = WalshMeans::of(model);
     let differential = capture == Capture::Differential;
     let inv_i0 = [1.0 / i0[0], 1.0 / i0[1]];
     let mut dks = [0.0f64; GATHER];
@@ -737,9 +738,9 @@ fn fused_rows(
             order.iter().zip(measurements).zip(ref_rows).zip(&*dks)
         {
             let p = k as usize - offset;
-            let ref_plus = model.mean_current_a(model.walsh_a(d0, dk, false));
+            let ref_plus = means.current_a(d0, dk, false);
             let (d, d_ref, ref_minus) = if differential {
-                let ref_minus = model.mean_current_a(model.walsh_a(d0, dk, true));
+                let ref_minus = means.current_a(d0, dk, true);
                 (plus - minus, ref_plus - ref_minus, ref_minus)
             } else {
                 (2.0 * plus - i0[0], 2.0 * ref_plus - i0[1], f64::NAN)
