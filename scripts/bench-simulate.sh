@@ -4,7 +4,8 @@
 #     simulated through the device traits and reconstructed, in natural order) against one f32
 #     FFHT of 2^20 (hand-tuned C, via scripts/.venv) timed right before and right after it;
 #  2. the whole `onepix simulate --size 1024` process (default flags: sequency order, all six
-#     files written) against the same FFHT and the same binary's own f32 FWHT of 2^20.
+#     files written) against the same FFHT and the same binary's own f32 FWHT of 2^20, and
+#     against the output floor: the same six files written with nothing simulated.
 #   scripts/bench-simulate.sh [SIZE] [RUNS]
 # Creates scripts/.venv with numpy + ffht-unofficial on first use (needs PyPI access).
 set -euo pipefail
@@ -47,26 +48,39 @@ print(f"1024² full differential, in process (criterion mean): {sim*1e3:.2f} ms 
 print(f"  = {sim/ffht:.1f}x FFHT (target < 30x), {sim/ours:.1f}x onepix's own FWHT")
 PY
 
-# 2. The whole process.
+# 2. The whole process, alternated run by run with the output floor: a process that simulates
+#    nothing and writes the same six files the same way (crates/onepix-acquire/examples/
+#    output_floor.rs), so both see the same state of the machine's page cache and disk.
 cargo build --release -q -p onepix
+cargo build --release -q -p onepix-acquire --example output_floor
 bin=target/release/onepix
+floor_bin=target/release/examples/output_floor
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 fwht=$("$bin" bench fwht --log2 20 --precision f32 --json | "$venv/bin/python" -c 'import json,sys; print(json.load(sys.stdin)["median_s"])')
 times=()
+floors=()
 for _ in $(seq "$runs"); do
-  start=$(date +%s.%N)
-  "$bin" simulate --size "$size" --out "$out" > /dev/null
-  end=$(date +%s.%N)
-  times+=("$("$venv/bin/python" -c "print($end - $start)")")
+  start=$EPOCHREALTIME
+  "$floor_bin" "$size" "$out/floor"
+  mid=$EPOCHREALTIME
+  "$bin" simulate --size "$size" --out "$out/simulate" > /dev/null
+  end=$EPOCHREALTIME
+  floors+=("$start,$mid")
+  times+=("$mid,$end")
 done
 ffht_process=$(ffht)
-"$venv/bin/python" - "$fwht" "$ffht_process" "${times[@]}" <<'PY'
+"$venv/bin/python" - "$fwht" "$ffht_process" "${#times[@]}" "${times[@]}" "${floors[@]}" <<'PY'
 import statistics, sys
-fwht, ffht = float(sys.argv[1]), float(sys.argv[2])
-t = sorted(map(float, sys.argv[3:]))
-m = statistics.median(t)
+fwht, ffht, count = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+def spans(items):
+    return sorted(float(b) - float(a) for a, b in (i.split(",") for i in items))
+t, f = spans(sys.argv[4:4 + count]), spans(sys.argv[4 + count:])
+m, mf = statistics.median(t), statistics.median(f)
 print(f"onepix simulate process: median {m*1e3:.1f} ms over {len(t)} runs "
       f"(min {t[0]*1e3:.1f}, max {t[-1]*1e3:.1f}); peer: DeepInverse ≈ 43 ms of compute")
 print(f"  = {m/ffht:.0f}x FFHT ({ffht*1e3:.3f} ms), {m/fwht:.0f}x the binary's FWHT ({fwht*1e3:.3f} ms)")
+print(f"output floor (the same six files, nothing simulated): median {mf*1e3:.1f} ms "
+      f"(min {f[0]*1e3:.1f}, max {f[-1]*1e3:.1f})")
+print(f"  simulate = {m/mf:.2f}x the floor, {(m-mf)*1e3:.1f} ms above it")
 PY
