@@ -29,9 +29,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&out)?;
     let pixels = n * n;
     let writer = Writer::reproducible();
-    let rows: Vec<[f64; 2]> = (0..pixels as u64)
-        .map(|i| [noise(2 * i), noise(2 * i + 1)])
-        .collect();
+    // Filled on both cores, as the simulator fills its rows: the floor is I/O, not this loop.
+    let mut rows = vec![[0.0; 2]; pixels];
+    let (first, second) = rows.split_at_mut(pixels / 2);
+    let fill = |part: &mut [[f64; 2]], from: usize| {
+        for (i, row) in (from as u64..).zip(part) {
+            *row = [noise(2 * i), noise(2 * i + 1)];
+        }
+    };
+    std::thread::scope(|scope| {
+        scope.spawn(|| fill(second, pixels / 2));
+        fill(first, 0);
+    });
     let (w, out) = (&writer, &out);
     let (image, reference) = std::thread::scope(|scope| {
         let rows_written = scope.spawn(|| w.measurements_npy(&out.join("measurements.npy"), &rows));
