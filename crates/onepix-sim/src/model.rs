@@ -764,15 +764,22 @@ impl Model {
                 out,
                 |m, _, a, _, _, _| m.mean_current_a(a),
             ),
-            Fidelity::Photon => self.fill_with(
-                loaded,
-                codes,
-                seq0,
-                counter0,
-                factors,
-                out,
-                |m, _, a, _, f, c| m.photon_value(a, f, &mut measurement_rng(m.noise_key, c)),
-            ),
+            Fidelity::Photon => {
+                let mut z = BlockNormals::new(self.normal_key, counter0);
+                self.fill_with(
+                    loaded,
+                    codes,
+                    seq0,
+                    counter0,
+                    factors,
+                    out,
+                    // The Gaussian read noise from the block stream, like `fast`'s: every
+                    // counter draws its normal, so counters stay aligned.
+                    |m, _, a, _, f, c| {
+                        m.photon_value(a, f, z.next(), &mut measurement_rng(m.noise_key, c))
+                    },
+                )
+            }
             Fidelity::Paper => self.fill_with(
                 loaded,
                 codes,
@@ -819,17 +826,30 @@ impl Model {
     ) where
         F: FnMut(&Self, u32, f64, f64, f64, u64) -> f64,
     {
-        for (i, (&code, slot)) in codes.iter().zip(out.iter_mut()).enumerate() {
-            let (a, a2) = self.sums(code, loaded);
-            let f = factors.map_or(1.0, |f| f[i]);
-            let mut v = value(self, code, a, a2, f, counter0 + i as u64);
-            if self.apply_read_out {
-                v = self.extras.read_out(v, self.max_photocurrent_a);
+        // The weight sums of a chunk first: their look-ups are independent, so their cache
+        // misses (scattered orders) overlap instead of waiting one by one behind each draw.
+        let mut sums = [(0.0, 0.0); FAST_CHUNK];
+        for (chunk, (codes, out)) in codes
+            .chunks(FAST_CHUNK)
+            .zip(out.chunks_mut(FAST_CHUNK))
+            .enumerate()
+        {
+            let first = chunk * FAST_CHUNK;
+            for (s, &code) in sums.iter_mut().zip(codes) {
+                *s = self.sums(code, loaded);
             }
-            slot.write(Sample {
-                sequence: seq0 + i as u64,
-                value: v,
-            });
+            for (j, ((&code, slot), &(a, a2))) in codes.iter().zip(out).zip(&sums).enumerate() {
+                let i = first + j;
+                let f = factors.map_or(1.0, |f| f[i]);
+                let mut v = value(self, code, a, a2, f, counter0 + i as u64);
+                if self.apply_read_out {
+                    v = self.extras.read_out(v, self.max_photocurrent_a);
+                }
+                slot.write(Sample {
+                    sequence: seq0 + i as u64,
+                    value: v,
+                });
+            }
         }
     }
 
@@ -917,14 +937,14 @@ impl Model {
     }
 
     /// `photon`: Poisson electrons over τ (signal + background + dark), then Gaussian thermal
-    /// and electronics noise.
+    /// and electronics noise; `z` is measurement `counter`'s standard normal, `rng` its own stream for the count.
     #[inline(always)]
-    fn photon_value(&self, a: f64, f: f64, rng: &mut rand_xoshiro::SplitMix64) -> f64 {
+    fn photon_value(&self, a: f64, f: f64, z: f64, rng: &mut rand_xoshiro::SplitMix64) -> f64 {
         let mean = f * self.signal_a_per_weight * a + self.background_a + self.dark_a;
         let electrons = poisson(rng, mean * self.window_s / ELEMENTARY_CHARGE_C);
         let counted = electrons * ELEMENTARY_CHARGE_C / self.window_s;
         if self.gaussian_var_a2 > 0.0 {
-            counted + self.gaussian_var_a2.sqrt() * normal(rng)
+            counted + self.gaussian_var_a2.sqrt() * z
         } else {
             counted
         }
