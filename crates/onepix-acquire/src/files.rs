@@ -190,14 +190,38 @@ impl Writer {
 
     /// Write an N×N row-major image as a single-channel 32-bit float TIFF.
     pub fn image_tiff(&self, path: &Path, n: usize, image: &[f64]) -> Result<(), FileError> {
-        let data: Vec<f32> = image.iter().map(|&v| v as f32).collect();
         let side = u32::try_from(n).map_err(|e| FileError::encode(path, e))?;
+        if n.checked_mul(n) != Some(image.len()) {
+            return Err(FileError::encode(
+                path,
+                format!("{} values for a {n}×{n} image", image.len()),
+            ));
+        }
         self.atomic(path, |w| {
             let mut encoder =
                 tiff::encoder::TiffEncoder::new(w).map_err(|e| tiff_error(path, e))?;
-            encoder
-                .write_image::<tiff::encoder::colortype::Gray32Float>(side, side, &data)
-                .map_err(|e| tiff_error(path, e))
+            let mut strips = encoder
+                .new_image::<tiff::encoder::colortype::Gray32Float>(side, side)
+                .map_err(|e| tiff_error(path, e))?;
+            // Converted a strip at a time (the encoder's own ~1 MB strips, so the bytes are those
+            // of a whole-image write): a 2048² image would otherwise need a 16 MB f32 copy.
+            let mut strip: Vec<f32> = Vec::new();
+            let mut rest = image;
+            loop {
+                let count = usize::try_from(strips.next_strip_sample_count())
+                    .map_err(|e| FileError::encode(path, e))?;
+                if count == 0 {
+                    break;
+                }
+                let (values, tail) = rest.split_at(count.min(rest.len()));
+                strip.clear();
+                strip.extend(values.iter().map(|&v| v as f32));
+                strips
+                    .write_strip(&strip)
+                    .map_err(|e| tiff_error(path, e))?;
+                rest = tail;
+            }
+            strips.finish().map_err(|e| tiff_error(path, e))
         })
     }
 
@@ -403,6 +427,30 @@ mod tests {
             .unwrap_err();
         assert!(err.to_string().contains("no space left"), "{err}");
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn the_strip_by_strip_tiff_is_the_whole_image_encoding_byte_for_byte() {
+        // 512² f32 is just over one encoder strip (~1 MB): two strips, the last one short.
+        let n = 512;
+        let image: Vec<f64> = (0..n * n).map(|i| (i as f64).sqrt() - 100.0).collect();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("image.tiff");
+        Writer::new().image_tiff(&path, n, &image).unwrap();
+        let whole: Vec<f32> = image.iter().map(|&v| v as f32).collect();
+        let mut want = io::Cursor::new(Vec::new());
+        tiff::encoder::TiffEncoder::new(&mut want)
+            .unwrap()
+            .write_image::<tiff::encoder::colortype::Gray32Float>(n as u32, n as u32, &whole)
+            .unwrap();
+        assert_eq!(fs::read(&path).unwrap(), want.into_inner());
+        // A value count that is not N² is refused, and no file is left behind.
+        let short = dir.path().join("short.tiff");
+        assert!(matches!(
+            Writer::new().image_tiff(&short, n, &image[1..]),
+            Err(FileError::Encode { .. })
+        ));
+        assert!(!short.exists());
     }
 
     #[test]
