@@ -281,7 +281,7 @@ impl OpticalBench {
     /// Panics if `index ≥ N²` (a programmer error: indices come from an ordering of this size).
     pub fn mean_current_a(&self, index: u32, negative: bool) -> f64 {
         let m = &self.shared.model;
-        let (a, _) = m.sums(index << 1 | u32::from(negative), &Loaded::default());
+        let (a, _) = m.sums(m.walsh_code(index, negative), &Loaded::default());
         m.mean_current_a(a)
     }
 

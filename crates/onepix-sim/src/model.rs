@@ -87,6 +87,8 @@ pub(crate) struct Model {
     pub diff_sq: Vec<f64>,
     /// `Some(s)` when D₂ = s·D exactly ([`squared_weight_scale`]); `diff_sq` is then empty.
     pub diff_sq_scale: Option<f64>,
+    /// Where D and D₂ hold coefficient k (codes in [`Loaded`] address it).
+    pub layout: Layout,
     pub off_sum: f64,
     pub off_sq_sum: f64,
     /// The scene the weights come from (shared, not copied).
@@ -130,6 +132,125 @@ pub(crate) struct Model {
 pub(crate) struct PlanCodes<'a> {
     pub order: &'a [u32],
     pub polarities: u32,
+    /// The plan walks the coefficients in a sequency-based order: store them by sequency
+    /// ([`Layout::Sequency`]) when that pays.
+    pub sequency_walk: bool,
+}
+
+/// Where Walsh coefficient `k` of D and D₂ is stored.
+///
+/// A sequency-ordered plan visits the 2-D sequencies anti-diagonal by anti-diagonal, which in
+/// natural storage is a jump to a fresh cache line at every measurement. Stored at their
+/// (row sequency, column sequency) position instead, consecutive measurements read neighbouring
+/// rows and each line serves several anti-diagonals: at 1024² the acquisition's look-ups cost
+/// about a quarter of the time they did. Codes in [`Loaded`] address the storage, so the
+/// per-sample loops do not change; the outputs see natural storage again
+/// ([`Model::use_natural_layout`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) enum Layout {
+    /// D[k] at k.
+    #[default]
+    Natural,
+    /// D[u·N + v] at rank[u]·N + rank[v], rank = the 1-D sequency of a natural index.
+    Sequency {
+        /// log₂ N.
+        bits: u32,
+        /// 1-D sequency of each natural index.
+        rank: Arc<[u32]>,
+    },
+}
+
+impl Layout {
+    /// The sequency layout of an N×N basis.
+    fn sequency(n: usize) -> Self {
+        Layout::Sequency {
+            bits: n.trailing_zeros(),
+            rank: (0..n)
+                .map(|u| onepix_core::ordering::sequency(u, n) as u32)
+                .collect(),
+        }
+    }
+
+    /// The 1-D map [`permute_2d`] takes to this layout from natural storage (`inverse`: back);
+    /// `None` for natural storage.
+    fn map(&self, inverse: bool) -> Option<Vec<u32>> {
+        let Layout::Sequency { rank, .. } = self else {
+            return None;
+        };
+        if !inverse {
+            return Some(rank.to_vec());
+        }
+        let mut map = vec![0; rank.len()];
+        for (u, &r) in rank.iter().enumerate() {
+            map[r as usize] = u as u32;
+        }
+        Some(map)
+    }
+
+    /// Storage slot of natural coefficient `k` (< N²).
+    #[inline(always)]
+    pub fn slot(&self, k: u32) -> u32 {
+        match self {
+            Layout::Natural => k,
+            Layout::Sequency { bits, rank } => {
+                let mask = (1u32 << bits) - 1;
+                rank[(k >> bits) as usize] << bits | rank[(k & mask) as usize]
+            }
+        }
+    }
+}
+
+/// Runs two closures, at once where there are threads for it.
+type Join<'a> = dyn Fn(&mut (dyn FnMut() + Send), &mut (dyn FnMut() + Send)) + Sync + 'a;
+
+/// Rows of one permutation cycle (see [`permute_2d`]).
+type Cycle<'a> = Vec<&'a mut [f64]>;
+
+/// Move `values[u·n + v]` to `values[map[u]·n + map[v]]` in place (`map` a permutation of
+/// `0..n`), in one pass: rows move along the cycles of `map`, each gathering its columns on the
+/// way, and the cycles are shared out between the two sides of `join`.
+fn permute_2d(values: &mut [f64], n: usize, map: &[u32], join: &Join<'_>) {
+    debug_assert!(values.len() == n * n && map.len() == n);
+    let mut inverse = vec![0usize; n];
+    for (u, &to) in map.iter().enumerate() {
+        inverse[to as usize] = u;
+    }
+    // Each cycle as its rows: row i of a cycle receives row i + 1, the last the saved first.
+    let mut rows: Vec<Option<&mut [f64]>> = values.chunks_exact_mut(n).map(Some).collect();
+    let mut sides: [Vec<Cycle<'_>>; 2] = [Vec::new(), Vec::new()];
+    let mut first_side_rows = 0;
+    for start in 0..n {
+        let mut cycle = Vec::new();
+        let mut to = start;
+        while let Some(row) = rows[to].take() {
+            cycle.push(row);
+            to = inverse[to];
+        }
+        if cycle.is_empty() {
+            continue;
+        }
+        let side = usize::from(first_side_rows >= n / 2);
+        if side == 0 {
+            first_side_rows += cycle.len();
+        }
+        sides[side].push(cycle);
+    }
+    let inverse = &inverse;
+    let run = |cycles: &mut Vec<Cycle<'_>>| {
+        let mut saved = vec![0.0; n];
+        for cycle in cycles.iter_mut() {
+            saved.copy_from_slice(cycle[0]);
+            for i in 0..cycle.len() {
+                let (head, tail) = cycle.split_at_mut(i + 1);
+                let source: &[f64] = tail.first().map_or(&saved, |row| &**row);
+                for (value, &from) in head[i].iter_mut().zip(inverse) {
+                    *value = source[from];
+                }
+            }
+        }
+    };
+    let [a, b] = &mut sides;
+    join(&mut || run(a), &mut || run(b));
 }
 
 /// Write on − off to `d` and (when `d2` is not empty) on² − off² to `d2` for scene values `o`
@@ -365,6 +486,7 @@ impl Model {
     ) -> Result<Self, SimError> {
         let n = config.scene.size();
         let pixels = n * n;
+        let sequency_walk = measurements.as_ref().is_some_and(|p| p.sequency_walk);
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
             .min(4);
@@ -479,6 +601,7 @@ impl Model {
             diff,
             diff_sq,
             diff_sq_scale,
+            layout: Layout::Natural,
             off_sum,
             off_sq_sum,
             scene: config.scene.clone(),
@@ -520,7 +643,64 @@ impl Model {
                 max: PAPER_MAX_SIZE,
             });
         }
+        // `paper` builds each pattern from its natural index; small scenes stay in cache anyway.
+        if sequency_walk && model.fidelity != Fidelity::Paper && pixels >= PARALLEL_PIXELS_MIN {
+            model.set_layout(Layout::sequency(n));
+        }
         Ok(model)
+    }
+
+    /// Store D and D₂ in `layout`.
+    fn set_layout(&mut self, layout: Layout) {
+        if layout == self.layout {
+            return;
+        }
+        let old = std::mem::take(&mut self.layout);
+        let (mut diff, mut diff_sq) = (
+            std::mem::take(&mut self.diff),
+            std::mem::take(&mut self.diff_sq),
+        );
+        // Through natural storage: the old layout's inverse, then the new layout.
+        for map in [old.map(true), layout.map(false)].into_iter().flatten() {
+            for values in [&mut diff, &mut diff_sq] {
+                if values.len() == self.size * self.size {
+                    self.permute(values, &map);
+                }
+            }
+        }
+        (self.diff, self.diff_sq, self.layout) = (diff, diff_sq, layout);
+    }
+
+    /// [`permute_2d`] on the bench's threads.
+    fn permute(&self, values: &mut [f64], map: &[u32]) {
+        let join = |a: &mut (dyn FnMut() + Send), b: &mut (dyn FnMut() + Send)| match &self.pool {
+            Some(p) => {
+                p.join(a, b);
+            }
+            None => {
+                a();
+                b();
+            }
+        };
+        permute_2d(values, self.size, map, &join);
+    }
+
+    /// Move N² values indexed by storage slot (as D is) to their natural indices.
+    pub fn to_natural_indices(&self, values: &mut [f64]) {
+        if let Some(map) = self.layout.map(true) {
+            self.permute(values, &map);
+        }
+    }
+
+    /// Store D and D₂ at their natural indices again (the outputs read them so).
+    pub fn use_natural_layout(&mut self) {
+        self.set_layout(Layout::Natural);
+    }
+
+    /// The code of Walsh half `k` (negative?) in this model's storage.
+    #[inline(always)]
+    pub fn walsh_code(&self, k: u32, negative: bool) -> u32 {
+        self.layout.slot(k) << 1 | u32::from(negative)
     }
 
     /// Threads for a transform of `len` values: all of the bench's when it has a pool.

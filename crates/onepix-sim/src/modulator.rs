@@ -2,7 +2,7 @@
 //! load/start/stop state machine, minimum exposure), lighting the simulated photodiode.
 
 use crate::bench::{Pacing, Pending, Run, Shared};
-use crate::model::{Loaded, MaskEntry, MASK_FLAG};
+use crate::model::{Layout, Loaded, MaskEntry, Model, MASK_FLAG};
 use onepix_core::{
     DeviceError, DeviceErrorKind, Modulator, ModulatorInfo, Pattern, PatternBatch, Polarity,
     SequenceTiming, TriggerMode,
@@ -17,15 +17,38 @@ const DEVICE: &str = "simulated DMD";
 /// Batches from which compiling patterns is split across the bench's threads.
 const PARALLEL_COMPILE_MIN: usize = 1 << 40;
 
-/// Walsh code `index << 1 | negative` of each pattern into `codes`; returns whether any
+/// Walsh code of each pattern ([`Model::walsh_code`]) into `codes`; returns whether any
 /// pattern is a mask or out of range (those codes are left meaningless).
-fn walsh_codes(patterns: &[Pattern], count: u32, codes: &mut [MaybeUninit<u32>]) -> bool {
+fn walsh_codes(
+    model: &Model,
+    patterns: &[Pattern],
+    count: u32,
+    codes: &mut [MaybeUninit<u32>],
+) -> bool {
+    // One loop per layout: natural storage then costs nothing per pattern.
+    match &model.layout {
+        Layout::Natural => walsh_codes_with(patterns, count, codes, |k| k),
+        layout => walsh_codes_with(patterns, count, codes, |k| layout.slot(k)),
+    }
+}
+
+/// [`walsh_codes`] with the storage slot of a natural index given by `slot`.
+#[inline(always)]
+fn walsh_codes_with(
+    patterns: &[Pattern],
+    count: u32,
+    codes: &mut [MaybeUninit<u32>],
+    slot: impl Fn(u32) -> u32,
+) -> bool {
     let mut slow = false;
     for (code, p) in codes.iter_mut().zip(patterns) {
         code.write(match p {
-            Pattern::Walsh { index, polarity } => {
-                slow |= *index >= count;
-                index << 1 | u32::from(*polarity == Polarity::Negative)
+            Pattern::Walsh { index, polarity } if *index < count => {
+                slot(*index) << 1 | u32::from(*polarity == Polarity::Negative)
+            }
+            Pattern::Walsh { .. } => {
+                slow = true;
+                0
             }
             Pattern::Mask(_) => {
                 slow = true;
@@ -110,8 +133,8 @@ impl SimulatedModulator {
         };
         let (codes_a, codes_b) = codes.spare_capacity_mut()[..len].split_at_mut(half);
         let (slow_a, slow_b) = model.join(
-            || walsh_codes(&patterns[..half], count, codes_a),
-            || walsh_codes(&patterns[half..], count, codes_b),
+            || walsh_codes(model, &patterns[..half], count, codes_a),
+            || walsh_codes(model, &patterns[half..], count, codes_b),
         );
         // SAFETY: `walsh_codes` wrote every one of the `len` spare slots (each half zips its
         // codes with its patterns, and the halves cover all `len`).
@@ -141,7 +164,7 @@ impl SimulatedModulator {
                             ),
                         ));
                     }
-                    index << 1 | u32::from(*polarity == Polarity::Negative)
+                    model.walsh_code(*index, *polarity == Polarity::Negative)
                 }
                 Pattern::Mask(mask) => {
                     if mask.size() != n {

@@ -5,7 +5,7 @@
 //! simulator exercises the same contract as hardware, then reconstructs the noisy image and the
 //! noiseless reference and compares them.
 
-use crate::model::{Loaded, Model, PlanCodes};
+use crate::model::{Layout, Loaded, Model, PlanCodes};
 use crate::{BenchConfig, Fidelity, OpticalBench, SimError, SimulatedModulator};
 use onepix_core::ordering::{pattern_count, Ordering};
 use onepix_core::reconstruct::{normalised_signal, reconstruct_into, Capture};
@@ -82,13 +82,14 @@ impl SimulationResult {
             ReferenceRows::Rows(rows) => rows.clone(),
             ReferenceRows::Walsh {
                 coefficients,
+                layout,
                 means,
                 capture,
             } => {
                 let d0 = coefficients[0];
                 self.order
                     .iter()
-                    .map(|&k| means.row(d0, coefficients[k as usize], *capture))
+                    .map(|&k| means.row(d0, coefficients[layout.slot(k) as usize], *capture))
                     .collect()
             }
         }
@@ -103,6 +104,8 @@ enum ReferenceRows {
     /// D = fwht(on − off) and the bench's affine map from weight sums to mean current.
     Walsh {
         coefficients: Vec<f64>,
+        /// Where `coefficients` holds coefficient k.
+        layout: Layout,
         means: WalshMeans,
         capture: Capture,
     },
@@ -393,6 +396,10 @@ where
         Some(PlanCodes {
             order: &order,
             polarities: polarities as u32,
+            sequency_walk: matches!(
+                plan.ordering,
+                Ordering::Sequency | Ordering::CakeCutting | Ordering::RussianDolls
+            ),
         }),
     )?;
     // The whole run on the bench's threads: their joins then hand work over by stealing,
@@ -534,6 +541,8 @@ where
                     let fused = if rows.len() == n * n {
                         full_outputs(&mut model, n, codes, rows, plan.capture, natural)
                     } else {
+                        // The partial path reads D by natural index throughout.
+                        model.use_natural_layout();
                         fused_outputs(&mut model, n, codes, rows, plan.capture, natural)
                     };
                     match fused {
@@ -591,9 +600,11 @@ fn reference_rows(model: &Model, order: &[u32], capture: Capture) -> Vec<[f64; 2
     order
         .iter()
         .map(|&k| {
-            let plus = model.mean_current_a(model.sums(k << 1, &empty).0);
+            let plus = model.mean_current_a(model.sums(model.walsh_code(k, false), &empty).0);
             let minus = match capture {
-                Capture::Differential => model.mean_current_a(model.sums(k << 1 | 1, &empty).0),
+                Capture::Differential => {
+                    model.mean_current_a(model.sums(model.walsh_code(k, true), &empty).0)
+                }
                 Capture::SingleEnded => f64::NAN,
             };
             [plus, minus]
@@ -757,21 +768,21 @@ fn fused_rows(
     e
 }
 
-/// The measured differences of the rows whose pattern falls in `offset..offset +
-/// part.len()` into `part` (pattern k to `part[k − offset]`); the others are skipped without a
-/// branch, which in a scattered order would be mispredicted half the time.
+/// The measured differences of the rows whose pattern's slot in `layout` falls in
+/// `offset..offset + part.len()` into `part` (slot s to `part[s − offset]`); the others are
+/// skipped without a branch, which in a scattered order would be mispredicted half the time.
 fn scatter_into(
     order: &[u32],
     measurements: &[[f64; 2]],
     i0: f64,
     capture: Capture,
-    part: &mut [f64],
-    offset: usize,
+    (part, offset): (&mut [f64], usize),
+    layout: &Layout,
 ) {
     let len = part.len();
     let mut spill = 0.0;
     for (&k, &[plus, minus]) in order.iter().zip(measurements) {
-        let j = (k as usize).wrapping_sub(offset);
+        let j = (layout.slot(k) as usize).wrapping_sub(offset);
         let d = match capture {
             Capture::Differential => plus - minus,
             Capture::SingleEnded => 2.0 * plus - i0,
@@ -1165,6 +1176,7 @@ fn full_outputs(
     // D₂ is spent once the samples are drawn: it becomes the image.
     let mut image = spent_diff_sq(model, count);
     let coefficients = std::mem::take(&mut model.diff);
+    let layout = model.layout.clone();
     let model = &*model;
     // With every coefficient measured, the signal SNR is the image SNR (Parseval: the
     // transform is orthogonal up to a factor N), so the rows need only their differences; the
@@ -1180,12 +1192,16 @@ fn full_outputs(
     } else {
         // Split by destination: each thread reads every row and writes those that land in its
         // half of the image (the reads are sequential, the random writes are what cost).
+        // In the coefficients' layout: a sequency walk then writes neighbouring lines, and one
+        // in-cache permutation puts the image back in natural order.
         let h = count / 2;
         let (im_a, im_b) = image.split_at_mut(h);
+        let layout = &model.layout;
         model.join(
-            || scatter_into(order, measurements, i0[0], capture, im_a, 0),
-            || scatter_into(order, measurements, i0[0], capture, im_b, h),
+            || scatter_into(order, measurements, i0[0], capture, (im_a, 0), layout),
+            || scatter_into(order, measurements, i0[0], capture, (im_b, h), layout),
         );
+        model.to_natural_indices(&mut image);
     }
     onepix_fwht::fwht_parallel(&mut image, model.threads_for(count)).ok()?;
     let inv_count = 1.0 / count as f64;
@@ -1221,6 +1237,7 @@ fn full_outputs(
     Some(Outputs {
         reference_rows: ReferenceRows::Walsh {
             coefficients,
+            layout,
             means,
             capture,
         },
@@ -1247,6 +1264,148 @@ mod tests {
         rows.iter()
             .map(|r| [r[0].to_bits(), r[1].to_bits()])
             .collect()
+    }
+
+    #[test]
+    fn the_sequency_layout_changes_no_bit_of_any_output() {
+        // The same walk as a custom order keeps natural storage: everything must agree bit for
+        // bit, for full and partial plans, both captures, gray and binary scenes, each level the
+        // layout is used with, and non-uniform light (per-pixel weights, D₂ stored).
+        let n = 256;
+        let lit = Extras {
+            dmd_contrast: Some(300.0),
+            illumination: crate::extras::Illumination::Gaussian {
+                waist_fraction: 0.6,
+            },
+            ..Extras::default()
+        };
+        let cases = [
+            (
+                Ordering::Sequency,
+                1.0,
+                Capture::Differential,
+                Fidelity::Fast,
+                false,
+            ),
+            (
+                Ordering::Sequency,
+                0.3,
+                Capture::SingleEnded,
+                Fidelity::Fast,
+                true,
+            ),
+            (
+                Ordering::CakeCutting,
+                1.0,
+                Capture::SingleEnded,
+                Fidelity::Photon,
+                false,
+            ),
+            (
+                Ordering::RussianDolls,
+                0.5,
+                Capture::Differential,
+                Fidelity::Noiseless,
+                true,
+            ),
+            (
+                Ordering::Sequency,
+                1.0,
+                Capture::Differential,
+                Fidelity::Auto,
+                true,
+            ),
+        ];
+        for (ordering, ratio, capture, fidelity, gray) in cases {
+            let scene = if gray {
+                gray_scene(n)
+            } else {
+                Scene::phantom("logo", n).unwrap()
+            };
+            for extras in [Extras::default(), lit.clone()] {
+                let mut c = config(scene.clone());
+                c.fidelity = fidelity;
+                c.extras = extras;
+                let p = SimulationPlan {
+                    size: n,
+                    ordering: ordering.clone(),
+                    ratio,
+                    capture,
+                    averages: 1,
+                };
+                let custom = SimulationPlan {
+                    ordering: Ordering::Custom(Arc::new(ordering.indices(n).unwrap())),
+                    ..p.clone()
+                };
+                let (a, b) = (simulate(&c, &p).unwrap(), simulate(&c, &custom).unwrap());
+                let what = format!("{ordering:?} {ratio} {capture:?} {fidelity:?} gray={gray}");
+                assert_eq!(a.fidelity, b.fidelity, "{what}");
+                assert_eq!(bits(&a.measurements), bits(&b.measurements), "{what}");
+                assert_eq!(
+                    bits(&a.reference_measurements()),
+                    bits(&b.reference_measurements()),
+                    "{what}"
+                );
+                let image_bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(image_bits(&a.image), image_bits(&b.image), "{what}");
+                assert_eq!(image_bits(&a.reference), image_bits(&b.reference), "{what}");
+                assert_eq!(a.snr_db.to_bits(), b.snr_db.to_bits(), "{what}");
+                assert_eq!(
+                    a.signal_snr_db.to_bits(),
+                    b.signal_snr_db.to_bits(),
+                    "{what}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn sequency_storage_moves_every_coefficient_to_its_sequency_position_and_back() {
+        let n = 256;
+        let mut c = config(gray_scene(n));
+        c.extras.dmd_contrast = Some(50.0);
+        let order = Ordering::Sequency.indices(n).unwrap();
+        let codes = |walk| PlanCodes {
+            order: &order,
+            polarities: 2,
+            sequency_walk: walk,
+        };
+        let natural = Model::new(&c, Some(codes(false))).unwrap();
+        let mut model = Model::new(&c, Some(codes(true))).unwrap();
+        assert!(matches!(
+            model.layout,
+            crate::model::Layout::Sequency { .. }
+        ));
+        assert!(!natural.diff_sq.is_empty(), "a gray scene stores D₂");
+        let empty = Loaded::default();
+        for k in (0..(n * n) as u32)
+            .step_by(97)
+            .chain([0, 1, 255, 256, 65535])
+        {
+            let (u, v) = (k as usize / n, k as usize % n);
+            let slot =
+                onepix_core::ordering::sequency(u, n) * n + onepix_core::ordering::sequency(v, n);
+            assert_eq!(
+                model.diff[slot].to_bits(),
+                natural.diff[k as usize].to_bits()
+            );
+            assert_eq!(
+                model.diff_sq[slot].to_bits(),
+                natural.diff_sq[k as usize].to_bits()
+            );
+            for negative in [false, true] {
+                let got = model.sums(model.walsh_code(k, negative), &empty);
+                let want = natural.sums(natural.walsh_code(k, negative), &empty);
+                assert_eq!(
+                    (got.0.to_bits(), got.1.to_bits()),
+                    (want.0.to_bits(), want.1.to_bits())
+                );
+            }
+        }
+        model.use_natural_layout();
+        assert_eq!(model.layout, crate::model::Layout::Natural);
+        assert_eq!(model.diff, natural.diff);
+        assert_eq!(model.diff_sq, natural.diff_sq);
     }
 
     #[test]
