@@ -41,6 +41,12 @@ const PARALLEL_FILL_MIN: usize = 1 << 13;
 /// Scenes from which a bench gets worker threads.
 const PARALLEL_PIXELS_MIN: usize = 1 << 16;
 
+/// Scene sizes (pixels) at which sequency-based plans store D and D₂ by sequency ([`Layout`]).
+/// Measured on this 2-core VM (2 MB of L2 a core): at 1024² (D = 8 MB) the acquisition gains
+/// ≈ 3–4 ms, ≈ 10 %; at 256² and 512² D stays in cache in any order, and at 2048² moving 32 MB
+/// twice costs what the look-ups save (both a few per cent slower), so those keep natural storage.
+const SEQUENCY_LAYOUT_PIXELS: std::ops::RangeInclusive<usize> = (1 << 20)..=(1 << 20);
+
 /// Largest pattern side the literal `paper` level accepts.
 pub const PAPER_MAX_SIZE: usize = 64;
 
@@ -643,8 +649,12 @@ impl Model {
                 max: PAPER_MAX_SIZE,
             });
         }
-        // `paper` builds each pattern from its natural index; small scenes stay in cache anyway.
-        if sequency_walk && model.fidelity != Fidelity::Paper && pixels >= PARALLEL_PIXELS_MIN {
+        // `paper` builds each pattern from its natural index; below the threshold D stays in
+        // cache in any order and moving it would cost more than it saves.
+        if sequency_walk
+            && model.fidelity != Fidelity::Paper
+            && SEQUENCY_LAYOUT_PIXELS.contains(&pixels)
+        {
             model.set_layout(Layout::sequency(n));
         }
         Ok(model)

@@ -709,8 +709,8 @@ const GATHER: usize = 256;
 /// offset]`, the measured differences to `image` likewise when given, and the normalised
 /// signals' energies.
 ///
-/// D_k is read from `source[k]`, or — `source` = `None` — from `reference[k − offset]` before
-/// that slot is overwritten (each pattern occurs once, and D₀ is passed as `d0`).
+/// D_k is read from `reference[k − offset]` before that slot is overwritten (each pattern occurs
+/// once, and D₀ is passed as `d0`).
 #[allow(clippy::too_many_arguments)]
 fn fused_rows(
     model: &Model,
@@ -719,7 +719,6 @@ fn fused_rows(
     i0: [f64; 2],
     capture: Capture,
     (offset, d0): (usize, f64),
-    source: Option<&[f64]>,
     ref_rows: &mut [[f64; 2]],
     mut image: Option<&mut [f64]>,
     reference: &mut [f64],
@@ -735,16 +734,9 @@ fn fused_rows(
         .zip(ref_rows.chunks_mut(GATHER))
     {
         let dks = &mut dks[..order.len()];
-        match source {
-            Some(src) => dks
-                .iter_mut()
-                .zip(order)
-                .for_each(|(x, &k)| *x = src[k as usize]),
-            None => dks
-                .iter_mut()
-                .zip(order)
-                .for_each(|(x, &k)| *x = reference[k as usize - offset]),
-        }
+        dks.iter_mut()
+            .zip(order)
+            .for_each(|(x, &k)| *x = reference[k as usize - offset]);
         for (((&k, &[plus, minus]), slot), &dk) in
             order.iter().zip(measurements).zip(ref_rows).zip(&*dks)
         {
@@ -869,13 +861,33 @@ fn spent_diff_sq(model: &mut Model, count: usize) -> Vec<f64> {
     }
 }
 
+/// Zero every value of `values` whose index `order` does not name (a bitmap of N² bits, then
+/// one pass).
+fn zero_unmeasured(order: &[u32], values: &mut [f64]) {
+    let mut measured = vec![0u64; values.len().div_ceil(64)];
+    for &k in order {
+        measured[k as usize / 64] |= 1 << (k % 64);
+    }
+    for (chunk, &bits) in values.chunks_mut(64).zip(&measured) {
+        if bits == u64::MAX {
+            continue;
+        }
+        for (i, v) in chunk.iter_mut().enumerate() {
+            if bits >> i & 1 == 0 {
+                *v = 0.0;
+            }
+        }
+    }
+}
+
 /// Reference rows, both reconstructions and both SNRs in a few fused passes, on two threads for
 /// large images. Bit-identical images to [`checked_outputs`]; the SNRs differ only in rounding.
 /// `None` when a value is non-finite or of extreme magnitude: [`checked_outputs`] then reports
 /// the error (or copes with the magnitude).
 ///
 /// The model's coefficient vectors become the two images (D is read where the reference image
-/// is written), so the outputs cost no fresh N² buffers; the model is spent afterwards. `order`
+/// is written), so the outputs cost no fresh N² buffers beyond the image of a binary scene; the
+/// model is spent afterwards. `order`
 /// comes from [`Ordering::indices`], so it is a checked permutation prefix; `natural` says it is
 /// `0..m` (the scatter is then a copy and splits across threads).
 fn fused_outputs(
@@ -909,69 +921,60 @@ fn fused_outputs(
     // Zeroed allocations are lazily mapped zero pages: no cost beyond the first write.
     let mut reference_measurements = vec![[0.0; 2]; m];
     crate::mem::advise_huge_pages(&mut reference_measurements);
-    // In place unless a subsampled plan in another order leaves coefficients the order's prefix
-    // does not name (they would need zeroing).
-    let in_place = natural || m == count;
-    let (mut image, mut reference, source) = if in_place {
-        (
-            spent_diff_sq(model, count),
-            std::mem::take(&mut model.diff),
-            None,
-        )
+    // D becomes the reference image in place (each measured coefficient is read where its
+    // reference value is written). A scattered subsample needs a zeroed image and the
+    // coefficients it does not name zeroed: D₂'s buffer cleared costs a pass, a fresh one the
+    // first-touch faults of N² values.
+    let scattered_subsample = !natural && m < count;
+    let mut image = if scattered_subsample && model.diff_sq.len() == count {
+        let mut buffer = std::mem::take(&mut model.diff_sq);
+        buffer.fill(0.0);
+        buffer
     } else {
-        (
-            vec![0.0; count],
-            vec![0.0; count],
-            Some(std::mem::take(&mut model.diff)),
-        )
+        spent_diff_sq(model, count)
     };
+    let mut reference = std::mem::take(&mut model.diff);
     let model = &*model;
     let signal = if natural && threads == 2 {
         let h = m / 2;
         let (rr_a, rr_b) = reference_measurements.split_at_mut(h);
         let (im_a, im_b) = image[..m].split_at_mut(h);
         let (rf_a, rf_b) = reference[..m].split_at_mut(h);
-        std::thread::scope(|s| {
-            let b = s.spawn(|| {
-                let rows = (&order[h..], &measurements[h..]);
+        let (a, b) = model.join(
+            || {
+                let (o, ms) = (&order[..h], &measurements[..h]);
+                let (rr, im, rf) = (rr_a, Some(im_a), rf_a);
+                fused_rows(model, o, ms, i0, capture, (0, d0), rr, im, rf)
+            },
+            || {
+                let (o, ms) = (&order[h..], &measurements[h..]);
                 let (rr, im, rf) = (rr_b, Some(im_b), rf_b);
-                fused_rows(
-                    model,
-                    rows.0,
-                    rows.1,
-                    i0,
-                    capture,
-                    (h, d0),
-                    None,
-                    rr,
-                    im,
-                    rf,
-                )
-            });
-            let (o, ms) = (&order[..h], &measurements[..h]);
-            let (rr, im, rf) = (rr_a, Some(im_a), rf_a);
-            let a = fused_rows(model, o, ms, i0, capture, (0, d0), None, rr, im, rf);
-            Some(a.merge(b.join().unwrap_or_else(|p| std::panic::resume_unwind(p))))
-        })?
+                fused_rows(model, o, ms, i0, capture, (h, d0), rr, im, rf)
+            },
+        );
+        a.merge(b)
     } else if threads == 2 {
         // A scattered order cannot be split by rows: one thread scatters the measured
         // differences while the other does the reference side.
-        let image = &mut image;
-        std::thread::scope(|s| {
-            s.spawn(|| scatter_differences(order, measurements, i0[0], capture, image));
-            fused_rows(
-                model,
-                order,
-                measurements,
-                i0,
-                capture,
-                (0, d0),
-                source.as_deref(),
-                &mut reference_measurements,
-                None,
-                &mut reference,
+        let (image, reference, rows) = (&mut image, &mut reference, &mut reference_measurements);
+        model
+            .join(
+                || scatter_differences(order, measurements, i0[0], capture, image),
+                || {
+                    fused_rows(
+                        model,
+                        order,
+                        measurements,
+                        i0,
+                        capture,
+                        (0, d0),
+                        rows,
+                        None,
+                        reference,
+                    )
+                },
             )
-        })
+            .1
     } else {
         fused_rows(
             model,
@@ -980,43 +983,35 @@ fn fused_outputs(
             i0,
             capture,
             (0, d0),
-            source.as_deref(),
             &mut reference_measurements,
             Some(&mut image),
             &mut reference,
         )
     };
-    drop(source);
     if natural {
         // The unmeasured coefficients of a natural prefix: zero-filled reconstruction.
         image[m..].fill(0.0);
         reference[m..].fill(0.0);
+    } else if scattered_subsample {
+        zero_unmeasured(order, &mut reference);
     }
     let signal_snr_db = signal.snr_db()?;
-    if threads == 2 {
-        let (a, b) = std::thread::scope(|s| {
-            let b = s.spawn(|| onepix_fwht::fwht(&mut reference));
-            (
-                onepix_fwht::fwht(&mut image),
-                b.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
-            )
-        });
-        a.ok()?;
-        b.ok()?;
-    } else {
-        onepix_fwht::fwht(&mut image).ok()?;
-        onepix_fwht::fwht(&mut reference).ok()?;
-    }
+    let (a, b) = model.join(
+        || onepix_fwht::fwht(&mut image),
+        || onepix_fwht::fwht(&mut reference),
+    );
+    a.ok()?;
+    b.ok()?;
     let inv_count = 1.0 / count as f64;
     let energies = if threads == 2 {
         let h = count / 2;
         let (im_a, im_b) = image.split_at_mut(h);
         let (rf_a, rf_b) = reference.split_at_mut(h);
-        std::thread::scope(|s| {
-            let b = s.spawn(|| scale_images(im_b, rf_b, i0, inv_count));
-            let a = scale_images(im_a, rf_a, i0, inv_count);
-            Some(a.merge(b.join().unwrap_or_else(|p| std::panic::resume_unwind(p))))
-        })?
+        let (a, b) = model.join(
+            || scale_images(im_a, rf_a, i0, inv_count),
+            || scale_images(im_b, rf_b, i0, inv_count),
+        );
+        a.merge(b)
     } else {
         scale_images(&mut image, &mut reference, i0, inv_count)
     };
@@ -1271,7 +1266,7 @@ mod tests {
         // The same walk as a custom order keeps natural storage: everything must agree bit for
         // bit, for full and partial plans, both captures, gray and binary scenes, each level the
         // layout is used with, and non-uniform light (per-pixel weights, D₂ stored).
-        let n = 256;
+        let n = 1024;
         let lit = Extras {
             dmd_contrast: Some(300.0),
             illumination: crate::extras::Illumination::Gaussian {
@@ -1361,7 +1356,7 @@ mod tests {
 
     #[test]
     fn sequency_storage_moves_every_coefficient_to_its_sequency_position_and_back() {
-        let n = 256;
+        let n = 1024;
         let mut c = config(gray_scene(n));
         c.extras.dmd_contrast = Some(50.0);
         let order = Ordering::Sequency.indices(n).unwrap();
@@ -1433,6 +1428,9 @@ mod tests {
         let lit_cases = [
             (64, Ordering::Sequency, 1.0, Capture::SingleEnded),
             (256, Ordering::Natural, 1.0, Capture::Differential),
+            // A scattered subsample with D₂ stored: D₂'s buffer is cleared for the image.
+            (256, Ordering::Sequency, 0.3, Capture::Differential),
+            (64, Ordering::RussianDolls, 0.2, Capture::SingleEnded),
         ];
         let all = (cases.into_iter().map(|case| (Extras::default(), case)))
             .chain(lit_cases.into_iter().map(|case| (lit.clone(), case)));
