@@ -76,11 +76,32 @@ fn paper_vs_fast(c: &mut Criterion) {
     group.finish();
 }
 
+/// The CLI's default order and the compressive studies' subsampled plans: 1024² `fast`, sequency
+/// order, full and at ratios 0.5 and 0.1.
+fn sequency_plans(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sequency_1024");
+    group.sample_size(20);
+    group.measurement_time(Duration::from_secs(6));
+    let cfg = config(1024, Fidelity::Fast);
+    for ratio in [1.0, 0.5, 0.1] {
+        let plan = SimulationPlan {
+            ordering: onepix_core::ordering::Ordering::Sequency,
+            ratio,
+            ..SimulationPlan::full(1024)
+        };
+        group.bench_with_input(BenchmarkId::new("ratio", ratio), &ratio, |b, _| {
+            b.iter(|| simulate(&cfg, &plan).expect("simulation"))
+        });
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     issue3_target,
     fwht_reference,
     levels,
-    paper_vs_fast
+    paper_vs_fast,
+    sequency_plans
 );
 criterion_main!(benches);
