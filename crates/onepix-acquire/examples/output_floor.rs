@@ -51,19 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map_err(|_| "the measurements writer panicked")??;
         Ok::<_, Box<dyn std::error::Error>>((image, reference))
     })?;
-    let (image, reference) = (&image, &reference);
-    std::thread::scope(|scope| -> Result<(), Box<dyn std::error::Error>> {
-        let writers = [
-            scope.spawn(move || w.image_npy(&out.join("image.npy"), n, image)),
-            scope.spawn(move || w.image_tiff(&out.join("image.tiff"), n, image)),
-            scope.spawn(move || w.image_png(&out.join("image.png"), n, image)),
-            scope.spawn(move || w.image_npy(&out.join("reference.npy"), n, reference)),
-        ];
-        for writer in writers {
-            writer.join().map_err(|_| "a file writer panicked")??;
-        }
-        Ok(())
-    })?;
+    writer.images_and_reference(out, n, &image, &reference)?;
     writer.json(
         &out.join("run.json"),
         &serde_json::json!({"kind": "output floor", "size": n}),

@@ -250,6 +250,32 @@ impl Writer {
         self.image_png(&dir.join("image.png"), n, image)
     }
 
+    /// Write `image.npy`, `image.tiff`, `image.png` and `reference.npy` into `dir`, the four
+    /// side by side on their own threads (a simulated run's images: the writes, not the
+    /// encoding, are what they wait for).
+    pub fn images_and_reference(
+        &self,
+        dir: &Path,
+        n: usize,
+        image: &[f64],
+        reference: &[f64],
+    ) -> Result<(), FileError> {
+        std::thread::scope(|scope| {
+            let writers = [
+                scope.spawn(|| self.image_npy(&dir.join("image.npy"), n, image)),
+                scope.spawn(|| self.image_tiff(&dir.join("image.tiff"), n, image)),
+                scope.spawn(|| self.image_png(&dir.join("image.png"), n, image)),
+                scope.spawn(|| self.image_npy(&dir.join("reference.npy"), n, reference)),
+            ];
+            // A writer that panicked has a bug, not a bad input: its panic goes on up.
+            writers.into_iter().try_for_each(|writer| {
+                writer
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
+        })
+    }
+
     /// Write a value as pretty JSON with a trailing newline.
     pub fn json<T: serde::Serialize + ?Sized>(
         &self,
@@ -451,6 +477,28 @@ mod tests {
             Err(FileError::Encode { .. })
         ));
         assert!(!short.exists());
+    }
+
+    #[test]
+    fn images_and_reference_writes_the_four_image_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let (image, reference) = ([0.5, -1.0, 2.0, 4.0], [1.0, 2.0, 3.0, 4.0]);
+        Writer::reproducible()
+            .images_and_reference(dir.path(), 2, &image, &reference)
+            .unwrap();
+        let npy = |name: &str| read_npy_f64(&dir.path().join(name)).unwrap();
+        assert_eq!(npy("image.npy").as_slice().unwrap(), &image);
+        assert_eq!(npy("reference.npy").as_slice().unwrap(), &reference);
+        for name in ["image.tiff", "image.png"] {
+            assert!(
+                dir.path().join(name).metadata().unwrap().len() > 0,
+                "{name}"
+            );
+        }
+        // A bad size is reported, not a panic.
+        assert!(Writer::new()
+            .images_and_reference(dir.path(), 3, &image, &reference)
+            .is_err());
     }
 
     #[test]

@@ -106,23 +106,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
             .map_err(|e| CliError::Runtime(e.into()))?
     };
 
-    let out = &args.out;
-    let (image, reference) = (&result.image, &result.reference);
-    let w = &writer;
-    std::thread::scope(|scope| -> Result<(), CliError> {
-        let writers = [
-            scope.spawn(move || w.image_npy(&out.join("image.npy"), n, image)),
-            scope.spawn(move || w.image_tiff(&out.join("image.tiff"), n, image)),
-            scope.spawn(move || w.image_png(&out.join("image.png"), n, image)),
-            scope.spawn(move || w.image_npy(&out.join("reference.npy"), n, reference)),
-        ];
-        for writer in writers {
-            writer
-                .join()
-                .map_err(|_| CliError::Runtime(anyhow::anyhow!("a file writer panicked")))??;
-        }
-        Ok(())
-    })?;
+    writer.images_and_reference(&args.out, n, &result.image, &result.reference)?;
     let run = serde_json::json!({
         "onepix_version": env!("CARGO_PKG_VERSION"),
         "kind": "simulated",
