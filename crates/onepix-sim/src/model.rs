@@ -44,7 +44,7 @@ const PARALLEL_PIXELS_MIN: usize = 1 << 16;
 /// Scene sizes (pixels) at which sequency-based plans store D and D₂ by sequency ([`Layout`]).
 /// Measured on this 2-core VM (2 MB of L2 a core): at 1024² (D = 8 MB) the acquisition gains
 /// ≈ 3–4 ms, ≈ 10 %; at 256² and 512² D stays in cache in any order, and at 2048² moving 32 MB
-/// twice costs what the look-ups save (both a few per cent slower), so those keep natural storage.
+/// twice costs what the look-ups save (all three measured slower), so those keep natural storage.
 const SEQUENCY_LAYOUT_PIXELS: std::ops::RangeInclusive<usize> = (1 << 20)..=(1 << 20);
 
 /// Largest pattern side the literal `paper` level accepts.
@@ -148,10 +148,10 @@ pub(crate) struct PlanCodes<'a> {
 /// A sequency-ordered plan visits the 2-D sequencies anti-diagonal by anti-diagonal, which in
 /// natural storage is a jump to a fresh cache line at every measurement. Stored at their
 /// (row sequency, column sequency) position instead, consecutive measurements read neighbouring
-/// rows and each line serves several anti-diagonals: at 1024² the acquisition's look-ups cost
-/// about a quarter of the time they did. Codes in [`Loaded`] address the storage, so the
-/// per-sample loops do not change; the outputs see natural storage again
-/// ([`Model::use_natural_layout`]).
+/// rows and each line serves several anti-diagonals ([`SEQUENCY_LAYOUT_PIXELS`] says where
+/// that pays). Codes in [`Loaded`] address the storage, so the per-sample loops do not change;
+/// the outputs see natural storage again ([`Model::use_natural_layout`],
+/// [`Model::to_natural_indices`]).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub(crate) enum Layout {
     /// D[k] at k.
@@ -1127,7 +1127,8 @@ impl Model {
     }
 
     /// `photon`: Poisson electrons over τ (signal + background + dark), then Gaussian thermal
-    /// and electronics noise; `z` is measurement `counter`'s standard normal, `rng` its own stream for the count.
+    /// and electronics noise; `z` is the measurement's standard normal, `rng` its own stream for
+    /// the count.
     #[inline(always)]
     fn photon_value(&self, a: f64, f: f64, z: f64, rng: &mut rand_xoshiro::SplitMix64) -> f64 {
         let mean = f * self.signal_a_per_weight * a + self.background_a + self.dark_a;
