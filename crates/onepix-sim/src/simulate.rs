@@ -887,9 +887,9 @@ fn zero_unmeasured(order: &[u32], values: &mut [f64]) {
 ///
 /// The model's coefficient vectors become the two images (D is read where the reference image
 /// is written), so the outputs cost no fresh N² buffers beyond the image of a binary scene; the
-/// model is spent afterwards. `order`
-/// comes from [`Ordering::indices`], so it is a checked permutation prefix; `natural` says it is
-/// `0..m` (the scatter is then a copy and splits across threads).
+/// model is spent afterwards. `order` comes from [`Ordering::indices`], so it is a checked
+/// permutation prefix; `natural` says it is `0..m` (the scatter is then a copy and splits across
+/// threads).
 fn fused_outputs(
     model: &mut Model,
     n: usize,
