@@ -26,6 +26,13 @@ pub enum Glitch {
         /// Which present (1 = the first since open).
         presented: u64,
     },
+    /// A refresh passes just before the `read`-th [`FrameOutput::refresh_now`] reads the
+    /// count: a VSYNC while the caller was busy since its last call to the output (a
+    /// controller command in flight, say), which the virtual clock would otherwise never have.
+    RefreshBeforeRead {
+        /// Which read (1 = the first since open).
+        read: u64,
+    },
 }
 
 /// An output that lives in memory: every refresh hands the current frame to its sink.
@@ -35,6 +42,8 @@ pub struct MemoryOutput {
     current: Arc<Frame>,
     presented: u64,
     refresh: u64,
+    /// `refresh_now` calls so far.
+    reads: u64,
     glitches: Vec<Glitch>,
 }
 
@@ -63,6 +72,7 @@ impl MemoryOutput {
             current: Arc::new(Frame::black(width, height)),
             presented: 0,
             refresh: 0,
+            reads: 0,
             glitches: Vec::new(),
         }
     }
@@ -131,6 +141,17 @@ impl FrameOutput for MemoryOutput {
         }
         Ok(self.refresh)
     }
+
+    fn refresh_now(&mut self) -> Result<u64, DisplayError> {
+        self.reads += 1;
+        if self
+            .glitches
+            .contains(&Glitch::RefreshBeforeRead { read: self.reads })
+        {
+            self.tick();
+        }
+        Ok(self.refresh)
+    }
 }
 
 #[cfg(test)]
@@ -172,5 +193,17 @@ mod tests {
             vec![(1, 1), (1, 2), (2, 3), (3, 4), (5, 5), (5, 6), (5, 7)]
         );
         assert!(out.present(&Frame::black(3, 1)).is_err());
+    }
+
+    #[test]
+    fn a_refresh_injected_before_a_read_reaches_the_sink_and_the_count() {
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let mut out = MemoryOutput::new(2, 1, 60.0).with_sink(Box::new(Recorder(seen.clone())));
+        out.inject(Glitch::RefreshBeforeRead { read: 2 });
+        assert_eq!(out.present(&frame(7)).unwrap().refresh, 1);
+        assert_eq!(out.refresh_now().unwrap(), 1);
+        assert_eq!(out.refresh_now().unwrap(), 2, "the injected VSYNC");
+        assert_eq!(out.refresh_now().unwrap(), 2);
+        assert_eq!(*seen.lock().unwrap(), vec![(7, 1), (7, 2)]);
     }
 }

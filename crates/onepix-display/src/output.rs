@@ -80,6 +80,11 @@ pub trait FrameOutput: Send {
     /// Let `refreshes` refreshes pass showing the current frame again (a video input sees a
     /// frame at every refresh, new or not); returns the refresh count after them.
     fn hold(&mut self, refreshes: u64) -> Result<u64, DisplayError>;
+
+    /// The output's refresh count now, read from the output rather than remembered from the
+    /// last present or hold: comparing it before and after a controller command tells whether
+    /// a refresh (the input's VSYNC) fell while the command was in flight.
+    fn refresh_now(&mut self) -> Result<u64, DisplayError>;
 }
 
 impl<T: FrameOutput + ?Sized> FrameOutput for Box<T> {
@@ -93,6 +98,10 @@ impl<T: FrameOutput + ?Sized> FrameOutput for Box<T> {
 
     fn hold(&mut self, refreshes: u64) -> Result<u64, DisplayError> {
         (**self).hold(refreshes)
+    }
+
+    fn refresh_now(&mut self) -> Result<u64, DisplayError> {
+        (**self).refresh_now()
     }
 }
 

@@ -295,6 +295,13 @@ impl FrameOutput for WindowOutput {
         }
         Ok(self.last_msc.saturating_sub(self.base_msc))
     }
+
+    fn refresh_now(&mut self) -> Result<u64, DisplayError> {
+        // A notification for MSC 0 completes at once with the current MSC.
+        let (msc, _) = self.notify(0)?;
+        self.last_msc = msc;
+        Ok(msc.saturating_sub(self.base_msc))
+    }
 }
 
 #[cfg(test)]

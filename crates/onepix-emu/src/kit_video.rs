@@ -319,4 +319,58 @@ mod tests {
             assert!(dmd.lock().handler.shown().len() > 2 * n * n, "{glitch:?}");
         }
     }
+
+    /// A VSYNC while the start command is in flight (the output's refresh count differs before
+    /// and after it): frame 0 is already on the output, so the controller takes it whichever
+    /// VSYNC it starts on, but it may take it twice; the driver vouches only for frame 0, the
+    /// rest is measured again, and the image is the clean run's.
+    #[test]
+    fn a_vsync_during_the_start_command_shows_frame_0_and_vouches_for_nothing_after() {
+        let n = 16;
+        let plan = video_plan(n);
+        let dir = tempfile::tempdir().unwrap();
+        let store = RunStore::open(dir.path()).unwrap();
+        let options = VideoKitOptions {
+            video: VideoConfig {
+                frames_per_batch: 8,
+                ..VideoConfig::default()
+            },
+            ..VideoKitOptions::default()
+        };
+        let clean_kit = EmulatedVideoKit::open(noiseless_bench(n), options.clone()).unwrap();
+        let clean = run(
+            Box::new(clean_kit.modulator),
+            Box::new(clean_kit.detector),
+            &plan,
+            &store,
+        );
+        assert_eq!(clean.state(), RunState::Completed, "{:?}", clean.error);
+        assert_eq!(clean.record.counts.patterns_reshown, 0);
+        let mut kit = EmulatedVideoKit::open(noiseless_bench(n), options).unwrap();
+        // Each start reads the count three times; the third read follows the start command.
+        kit.modulator
+            .output_mut()
+            .inject(Glitch::RefreshBeforeRead { read: 3 });
+        let dmd = kit.dmd.clone();
+        let out = run(
+            Box::new(kit.modulator),
+            Box::new(kit.detector),
+            &plan,
+            &store,
+        );
+        assert_eq!(out.state(), RunState::Completed, "{:?}", out.error);
+        let c = &out.record.counts;
+        assert!(c.patterns_reshown > 0, "{c:?}");
+        assert_eq!(bits(&out), bits(&clean));
+        // The controller took frame 0 at the injected VSYNC and again at the next: its second
+        // 24 patterns were frame 0's planes, not the plan's patterns 24..48.
+        let shown = dmd.lock().handler.shown().to_vec();
+        let planes = |range: std::ops::Range<usize>| {
+            shown[range]
+                .iter()
+                .map(|s| s.mask.clone())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(planes(0..24), planes(24..48));
+    }
 }

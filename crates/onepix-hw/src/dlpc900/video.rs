@@ -25,7 +25,9 @@ use onepix_core::pairing::{ModulatorReport, PERIOD_TOLERANCE};
 use onepix_core::{
     DeviceError, LinkUsage, Modulator, ModulatorInfo, PatternBatch, SequenceTiming, TriggerMode,
 };
-use onepix_display::{first_misshown, Frame, FrameLayout, FrameOutput, PLANES_PER_FRAME};
+use onepix_display::{
+    first_misshown, Frame, FrameLayout, FrameOutput, FrameStamp, PLANES_PER_FRAME,
+};
 use std::time::Instant;
 
 /// Main status (0x1A0C) bit 3: the external video source is locked.
@@ -463,22 +465,48 @@ impl<T: HidTransport, O: FrameOutput> Dlpc900Video<T, O> {
         result
     }
 
-    /// Start the sequence and present the batch's frames, one refresh each; then let the
-    /// controller see as many refreshes as the batch has frames, and note from the frame
-    /// counter which patterns were shown as loaded.
+    /// Put the batch's first frame on the output, start the sequence while it is there, and
+    /// present the other frames one refresh each; then let the controller see as many
+    /// refreshes as the batch has frames, and note from the frame counter which patterns were
+    /// shown as loaded.
+    ///
+    /// Frame 0 goes out before the start so that whichever VSYNC the started sequence takes
+    /// first, it takes frame 0: started while some other frame is on the output, the
+    /// controller would show that frame's planes as the first 24 patterns, and no frame
+    /// counter could tell. What the counter cannot tell is which VSYNC that was when one fell
+    /// while the start command was in flight; the controller then took frame 0 at it or at
+    /// the next one, so only frame 0 is vouched for.
     fn show(&mut self, batch: &PatternBatch) -> Result<(), DlpcError> {
         let info = self.output.info().clone();
         let display =
             |e| DlpcError::invalid("output", format!("{}: {e}", info.name), "a working output");
         let layout = layout(batch, self.dlpc.config().dmd);
-        let base = self.output.hold(0).map_err(display)?;
-        self.dlpc
-            .session
-            .send_command(&PatternStartStop(SequenceAction::Start))?;
-        self.dlpc.running = true;
         let frames = FrameLayout::frames_for(batch.patterns.len());
+        let mut chunks = batch.patterns.chunks(PLANES_PER_FRAME);
         let mut stamps = Vec::with_capacity(frames);
-        for chunk in batch.patterns.chunks(PLANES_PER_FRAME) {
+        let mut base = self.output.refresh_now().map_err(display)?;
+        let mut vsync_during_start = false;
+        if let Some(first) = chunks.next() {
+            layout
+                .render(first, &mut self.frame)
+                .map_err(|e| DlpcError::invalid("placement", e, "inside the frame"))?;
+            let on_output = self.output.present(&self.frame).map_err(display)?;
+            let before = self.output.refresh_now().map_err(display)?;
+            self.dlpc
+                .session
+                .send_command(&PatternStartStop(SequenceAction::Start))?;
+            self.dlpc.running = true;
+            base = self.output.refresh_now().map_err(display)?;
+            vsync_during_start = base != before;
+            // The controller takes frame 0 at refresh `base + 1`: frame 1 must not replace it
+            // before then.
+            self.output.hold(1).map_err(display)?;
+            stamps.push(FrameStamp {
+                presented: on_output.presented,
+                refresh: base + 1,
+            });
+        }
+        for chunk in chunks {
             layout
                 .render(chunk, &mut self.frame)
                 .map_err(|e| DlpcError::invalid("placement", e, "inside the frame"))?;
@@ -491,7 +519,11 @@ impl<T: HidTransport, O: FrameOutput> Dlpc900Video<T, O> {
             self.output.hold(frames as u64 - seen).map_err(display)?;
         }
         self.frames_shown += frames as u64;
-        let misshown = first_misshown(base, &stamps);
+        let unvouched = (vsync_during_start && frames > 1).then_some(1);
+        let misshown = match (first_misshown(base, &stamps), unvouched) {
+            (Some(f), Some(u)) => Some(f.min(u)),
+            (f, u) => f.or(u),
+        };
         if misshown.is_some() {
             self.runs_misshown += 1;
         }
