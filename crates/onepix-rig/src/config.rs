@@ -153,12 +153,17 @@ pub enum VideoSourceName {
 pub struct VideoSettings {
     /// The controller's receiver input the cable is in (default "hdmi").
     pub source: VideoSourceName,
-    /// The DRM/KMS connector the host drives, e.g. "HDMI-A-1" (the process owns the output).
+    /// The DRM/KMS connector the host drives, e.g. "HDMI-A-1" (the process owns the output;
+    /// "card1-HDMI-A-1" pins the card).
     pub output: Option<String>,
+    /// The DRM card node of `output`, e.g. "/dev/dri/card1" (default: the first card that has
+    /// the connector).
+    pub device: Option<String>,
     /// An X11 / Wayland display for a full-screen window instead, e.g. ":0".
     pub display: Option<String>,
-    /// Refresh of the emulated output, Hz, 1..=240 (default 60; transport = "emulated" only:
-    /// real outputs report their own).
+    /// Refresh, Hz, 1..=240: the emulated output's (default 60), or the DRM/KMS mode to pick
+    /// at the connector's preferred size (default: its preferred mode); a window shows at the
+    /// session's.
     pub refresh_hz: Option<f64>,
     /// Frames per engine batch, 1..=10000 (default 60: one second at 60 Hz).
     pub frames_per_batch: Option<usize>,

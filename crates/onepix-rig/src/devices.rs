@@ -11,7 +11,7 @@ use crate::scene_file::decode_scene;
 use crate::scene_file::SceneReading;
 use onepix_core::{Detector, Modulator};
 use onepix_daq::{DaqDetector, SerialTransport, UsbBulkTransport, UsbSelector};
-use onepix_display::WindowOutput;
+use onepix_display::{FrameOutput, KmsOutput, WindowOutput};
 use onepix_emu::link::LinkModel;
 use onepix_emu::DaqFaults;
 use onepix_emu::{EmulatedKit, EmulatedVideoKit, Fault, KitOptions, VideoKitOptions};
@@ -629,20 +629,37 @@ pub fn dlpc900_config(m: &ModulatorConfig) -> Result<Dlpc900Config, RigError> {
 
 fn open_hardware(config: &Config) -> Result<Devices, RigError> {
     let m = &config.modulator;
-    // Video mode needs its output before the controller: the DRM/KMS output is not built yet.
-    let window = match (m.mode, &m.video.display, &m.video.output) {
-        (ModulatorMode::Video, Some(display), _) => Some(
-            WindowOutput::open(display)
-                .map_err(|e| invalid("modulator.video.display", e.to_string()))?,
-        ),
-        (ModulatorMode::Video, None, target) => {
-            return Err(RigError::Unavailable {
-                what: format!(
-                    "video-pattern mode on real hardware ({})",
-                    target.as_deref().unwrap_or("no output")
-                ),
-                why: "only the X11 window output is built (set [modulator.video] display = \":0\"); the DRM/KMS output (output = \"HDMI-A-1\") is not yet".to_string(),
-            });
+    // Video mode needs its output before the controller: the setup shows frames on it.
+    let output: Option<Box<dyn FrameOutput>> = match (m.mode, &m.video.display, &m.video.output) {
+        (ModulatorMode::Video, Some(display), _) => {
+            Some(Box::new(WindowOutput::open(display).map_err(|e| {
+                invalid("modulator.video.display", e.to_string())
+            })?))
+        }
+        (ModulatorMode::Video, None, Some(connector)) => {
+            let refresh_hz = match m.video.refresh_hz {
+                Some(hz) if !(hz.is_finite() && (1.0..=240.0).contains(&hz)) => {
+                    return Err(invalid(
+                        "modulator.video.refresh_hz",
+                        format!("{hz} is out of range: allowed 1..=240 Hz"),
+                    ))
+                }
+                other => other,
+            };
+            Some(Box::new(
+                KmsOutput::open(
+                    connector,
+                    m.video.device.as_deref().map(Path::new),
+                    refresh_hz,
+                )
+                .map_err(|e| invalid("modulator.video.output", e.to_string()))?,
+            ))
+        }
+        (ModulatorMode::Video, None, None) => {
+            return Err(invalid(
+                "modulator.video",
+                "video-pattern mode on real hardware needs output = \"HDMI-A-1\" (a DRM/KMS connector the daemon owns) or display = \":0\" (a window on a desktop)",
+            ));
         }
         _ => None,
     };
@@ -657,7 +674,7 @@ fn open_hardware(config: &Config) -> Result<Devices, RigError> {
             .and_then(|t| Dlpc900::new(t, dlp_config)),
     }
     .map_err(|e| invalid("modulator", format!("cannot open the DLPC900: {e}")))?;
-    let modulator: Box<dyn Modulator> = match window {
+    let modulator: Box<dyn Modulator> = match output {
         Some(output) => Box::new(
             Dlpc900Video::new(modulator, output, video_config(&m.video)?).map_err(|e| {
                 invalid(
@@ -1018,8 +1035,9 @@ mod tests {
     }
 
     /// `mode = "video"` on the emulated kit opens the DLPC900 driver in video-pattern mode
-    /// over the emulated cable; bad video values name their field; real hardware in video mode
-    /// is refused with the reason.
+    /// over the emulated cable; bad video values name their field; on real hardware the
+    /// configured output (a DRM/KMS connector or an X display) opens first and its failure
+    /// names the field.
     #[test]
     fn video_mode_opens_the_video_kit_and_checks_its_fields() {
         let base = include_str!("../../../deploy/emulated-kit.toml");
@@ -1059,15 +1077,47 @@ mod tests {
         let mut real = config;
         real.modulator.transport = Transport::Usb;
         real.detector.transport = Transport::Usb;
-        real.modulator.video.output = Some("HDMI-A-1".into());
+        // Neither output nor display: the field says what to set.
         let err = open_devices(&real, 8, Path::new("."))
             .err()
             .unwrap()
             .to_string();
         assert!(
-            err.contains("video-pattern mode on real hardware (HDMI-A-1)") && err.contains("DRM"),
+            err.contains("modulator.video") && err.contains("output = \"HDMI-A-1\""),
             "{err}"
         );
+        // A DRM/KMS connector: opened before the controller, so with no DRM device (CI, this
+        // machine) the KMS open fails naming the field, the connector and the device.
+        real.modulator.video.output = Some("HDMI-A-1".into());
+        real.modulator.video.device = Some("/nonexistent/dri/card0".into());
+        let err = open_devices(&real, 8, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("modulator.video.output")
+                && err.contains("output HDMI-A-1: cannot open /nonexistent/dri/card0"),
+            "{err}"
+        );
+        real.modulator.video.device = None;
+        let err = open_devices(&real, 8, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("modulator.video.output") && err.contains("HDMI-A-1"),
+            "{err}"
+        );
+        if !Path::new(onepix_display::kms::DRI_DIR).exists() {
+            assert!(err.contains("no DRM device"), "{err}");
+        }
+        real.modulator.video.refresh_hz = Some(500.0);
+        let err = open_devices(&real, 8, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("modulator.video.refresh_hz"), "{err}");
+        real.modulator.video.refresh_hz = Some(120.0);
         // A window on a display that is not there fails naming the field.
         real.modulator.video.display = Some(":1234567".into());
         let err = open_devices(&real, 8, Path::new("."))
