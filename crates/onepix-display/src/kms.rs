@@ -478,8 +478,12 @@ impl<D: KmsDevice> KmsOutput<D> {
         let path = device.path().display().to_string();
         device.acquire_master().map_err(|e| {
             use rustix::io::Errno;
-            let why = if errno_is(&e, Errno::BUSY) || errno_is(&e, Errno::INVAL) {
+            let why = if errno_is(&e, Errno::BUSY) {
                 "another process (a desktop's compositor or X server) is DRM master"
+            } else if errno_is(&e, Errno::INVAL) {
+                // What kernels before 4.x said for a master held elsewhere; now also a node
+                // without mode setting.
+                "cannot become DRM master (another process holds it, or not a primary node)"
             } else if errno_is(&e, Errno::ACCESS) || errno_is(&e, Errno::PERM) {
                 "not allowed to become DRM master (run as root, or be the first to open the card)"
             } else {
@@ -544,7 +548,7 @@ impl<D: KmsDevice> KmsOutput<D> {
         }
         device
             .set_crtc(crtc, a.index, connector, &mode)
-            .map_err(|e| io(&format!("setting mode {} ", mode.name), e))?;
+            .map_err(|e| io(&format!("setting mode {}", mode.name), e))?;
         let refresh = mode.refresh_hz();
         let mut out = Self {
             device,
@@ -598,13 +602,14 @@ impl<D: KmsDevice> KmsOutput<D> {
         )
     }
 
-    /// Read events until `wanted` picks one, or the timeout.
+    /// Read events until `wanted` picks one, or `timeout`.
     fn wait_for(
         &mut self,
         what: &str,
+        timeout: Duration,
         wanted: impl Fn(&KmsEvent) -> Option<u32>,
     ) -> Result<u32, DisplayError> {
-        let deadline = Instant::now() + self.timeout;
+        let deadline = Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             let event = self
@@ -623,7 +628,7 @@ impl<D: KmsDevice> KmsOutput<D> {
                         format!(
                             "no {what} within {} ms on {}: vblanks stopped (output off, cable \
                              pulled or the CRTC disabled)",
-                            self.timeout.as_millis(),
+                            timeout.as_millis(),
                             self.device.path().display()
                         ),
                     ))
@@ -634,7 +639,7 @@ impl<D: KmsDevice> KmsOutput<D> {
 
     fn wait_flip(&mut self) -> Result<u32, DisplayError> {
         let crtc = self.crtc;
-        self.wait_for("page-flip event", |e| match *e {
+        self.wait_for("page-flip event", self.timeout, |e| match *e {
             KmsEvent::Flip { crtc: c, sequence } if c == crtc => Some(sequence),
             _ => None,
         })
@@ -715,7 +720,11 @@ impl<D: KmsDevice> FrameOutput for KmsOutput<D> {
             self.device
                 .queue_vblank(self.pipe, target, token)
                 .map_err(|e| self.io("queueing a vblank wait", e))?;
-            let seq = self.wait_for("vblank event", |e| match *e {
+            // The wait itself, plus the margin a flip gets.
+            // (The mode's refresh is positive: `choose_mode` takes no other.)
+            let wait_s = (step as f64 / self.info.refresh_hz).min(1e9);
+            let timeout = self.timeout + Duration::from_secs_f64(wait_s);
+            let seq = self.wait_for("vblank event", timeout, |e| match *e {
                 KmsEvent::Vblank { sequence, token: t } if t == token => Some(sequence),
                 _ => None,
             })?;
@@ -1061,6 +1070,8 @@ mod tests {
         vblank_pipes: Vec<u32>,
         events: VecDeque<KmsEvent>,
         stalled: bool,
+        /// The timeout of every wait for an event.
+        timeouts: Vec<Duration>,
     }
 
     #[derive(Debug, Clone)]
@@ -1234,8 +1245,9 @@ mod tests {
             Ok(())
         }
 
-        fn next_event(&mut self, _timeout: Duration) -> io::Result<Option<KmsEvent>> {
+        fn next_event(&mut self, timeout: Duration) -> io::Result<Option<KmsEvent>> {
             let mut s = self.state();
+            s.timeouts.push(timeout);
             if s.stalled {
                 return Ok(None);
             }
@@ -1459,6 +1471,18 @@ mod tests {
             "the next frame on the next vblank"
         );
         assert_eq!(fake.state().vblank_pipes, vec![1], "CRTC 41 is pipe 1");
+        // A long hold gets its own length on top of a flip's timeout: 120 refreshes at 60 Hz.
+        fake.state().timeouts.clear();
+        assert_eq!(out.hold(120).unwrap(), 125);
+        let longest = fake.state().timeouts.iter().copied().max().unwrap();
+        assert!(longest > Duration::from_millis(2900), "{longest:?}");
+        assert!(
+            fake.state()
+                .timeouts
+                .iter()
+                .all(|&t| t <= Duration::from_secs(3)),
+            "and no more"
+        );
     }
 
     #[test]
