@@ -133,8 +133,9 @@ pub trait KmsDevice: Send {
     fn acquire_master(&mut self) -> io::Result<()>;
     /// The CRTC ids, in the kernel's order (an id's index is its pipe).
     fn crtcs(&mut self) -> io::Result<Vec<u32>>;
-    /// Every connector; `probe` re-reads the sinks (slow: at open only, as master).
-    fn connectors(&mut self, probe: bool) -> io::Result<Vec<KmsConnector>>;
+    /// Every connector, the one with id `probe` (if any) re-read from its sink: a probe reads
+    /// the EDID, slow and maybe flickering, so only the output's own, once at open.
+    fn connectors(&mut self, probe: Option<u32>) -> io::Result<Vec<KmsConnector>>;
     /// A connector's state as the kernel last saw it (no probe: cheap enough for every frame).
     fn connection(&mut self, connector: u32) -> io::Result<KmsConnection>;
     /// A `width`×`height` XRGB8888 buffer with its framebuffer.
@@ -359,7 +360,7 @@ pub fn find_card<D: KmsDevice>(
     let mut seen = Vec::new();
     for path in cards {
         match open(path) {
-            Ok(mut dev) => match dev.connectors(false) {
+            Ok(mut dev) => match dev.connectors(None) {
                 Ok(conns) => {
                     if conns.iter().any(|c| same_name(c, output)) {
                         return Ok(dev);
@@ -502,9 +503,16 @@ impl<D: KmsDevice> KmsOutput<D> {
             lost(output, format!("{what} on {path}: {e}{}", io_hint(&e)))
         };
         let crtcs = device.crtcs().map_err(|e| io("listing CRTCs", e))?;
-        let conns = device
-            .connectors(true)
-            .map_err(|e| io("probing connectors", e))?;
+        let listed = device
+            .connectors(None)
+            .map_err(|e| io("listing connectors", e))?;
+        // Fresh modes and state for this connector only (as master the probe reads its EDID).
+        let conns = match listed.iter().find(|c| same_name(c, output)) {
+            Some(c) => device
+                .connectors(Some(c.id))
+                .map_err(|e| io("probing the connector", e))?,
+            None => listed,
+        };
         let Some(conn) = conns.iter().find(|c| same_name(c, output)) else {
             let names: Vec<String> = conns.iter().map(KmsConnector::name).collect();
             return Err(lost(
@@ -835,12 +843,12 @@ impl KmsDevice for DrmCard {
             .collect())
     }
 
-    fn connectors(&mut self, probe: bool) -> io::Result<Vec<KmsConnector>> {
+    fn connectors(&mut self, probe: Option<u32>) -> io::Result<Vec<KmsConnector>> {
         let res = self.card.resource_handles()?;
         let crtcs = res.crtcs();
         let mut out = Vec::new();
         for &h in res.connectors() {
-            let info = self.card.get_connector(h, probe)?;
+            let info = self.card.get_connector(h, probe == Some(u32::from(h)))?;
             let mut possible = 0u32;
             for &e in info.encoders() {
                 let enc = self.card.get_encoder(e)?;
@@ -1072,6 +1080,8 @@ mod tests {
         stalled: bool,
         /// The timeout of every wait for an event.
         timeouts: Vec<Duration>,
+        /// The `probe` of every connector listing.
+        probes: Vec<Option<u32>>,
     }
 
     #[derive(Debug, Clone)]
@@ -1152,8 +1162,10 @@ mod tests {
             Ok(self.state().crtcs.clone())
         }
 
-        fn connectors(&mut self, _probe: bool) -> io::Result<Vec<KmsConnector>> {
-            Ok(self.state().conns.clone())
+        fn connectors(&mut self, probe: Option<u32>) -> io::Result<Vec<KmsConnector>> {
+            let mut s = self.state();
+            s.probes.push(probe);
+            Ok(s.conns.clone())
         }
 
         fn connection(&mut self, id: u32) -> io::Result<KmsConnection> {
@@ -1387,6 +1399,7 @@ mod tests {
         );
         assert!((info.refresh_hz - 60.0).abs() < 1e-9);
         let s = fake.state();
+        assert_eq!(s.probes, vec![None, Some(31)], "only HDMI-A-1 is probed");
         assert_eq!(s.set_crtc.len(), 1);
         let (crtc, buffer, connector, m) = &s.set_crtc[0];
         assert_eq!((*crtc, *buffer, *connector, m.index), (41, 0, 31, 1));
