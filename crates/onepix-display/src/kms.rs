@@ -723,23 +723,37 @@ impl<D: KmsDevice> FrameOutput for KmsOutput<D> {
             // a time so a target never looks like the past.
             let step = left.min(1 << 30);
             let target = self.clock.sequence().wrapping_add(step as u32);
-            self.token += 1;
-            let token = self.token;
-            self.device
-                .queue_vblank(self.pipe, target, token)
-                .map_err(|e| self.io("queueing a vblank wait", e))?;
             // The wait itself, plus the margin a flip gets.
             // (The mode's refresh is positive: `choose_mode` takes no other.)
             let wait_s = (step as f64 / self.info.refresh_hz).min(1e9);
             let timeout = self.timeout + Duration::from_secs_f64(wait_s);
-            let seq = self.wait_for("vblank event", timeout, |e| match *e {
-                KmsEvent::Vblank { sequence, token: t } if t == token => Some(sequence),
-                _ => None,
-            })?;
+            let seq = self.vblank_event(target, timeout)?;
             self.clock.advance(seq);
             left -= step;
         }
         Ok(self.clock.refresh())
+    }
+
+    fn refresh_now(&mut self) -> Result<u64, DisplayError> {
+        // A wait for a vblank that has passed (the last one seen) completes at once, carrying
+        // the pipe's current sequence.
+        let seq = self.vblank_event(self.clock.sequence(), self.timeout)?;
+        Ok(self.clock.advance(seq))
+    }
+}
+
+impl<D: KmsDevice> KmsOutput<D> {
+    /// Queue a vblank event for `target` on the output's pipe and wait for it: its sequence.
+    fn vblank_event(&mut self, target: u32, timeout: Duration) -> Result<u32, DisplayError> {
+        self.token += 1;
+        let token = self.token;
+        self.device
+            .queue_vblank(self.pipe, target, token)
+            .map_err(|e| self.io("queueing a vblank wait", e))?;
+        self.wait_for("vblank event", timeout, |e| match *e {
+            KmsEvent::Vblank { sequence, token: t } if t == token => Some(sequence),
+            _ => None,
+        })
     }
 }
 
@@ -1496,6 +1510,22 @@ mod tests {
                 .all(|&t| t <= Duration::from_secs(3)),
             "and no more"
         );
+    }
+
+    /// `refresh_now` reads the pipe's count without letting a refresh pass; a refresh that
+    /// went by unseen (the fake's clock moved on its own) shows in it.
+    #[test]
+    fn refresh_now_reads_the_current_vblank_without_waiting_for_one() {
+        let fake = small_card();
+        let mut out = KmsOutput::with_device(fake.clone(), "HDMI-A-1", None).unwrap();
+        let f = frame_of(8, 4, 7);
+        assert_eq!(out.present(&f).unwrap().refresh, 1);
+        assert_eq!(out.refresh_now().unwrap(), 1);
+        assert_eq!(out.refresh_now().unwrap(), 1);
+        let seq = fake.state().seq;
+        fake.state().seq = seq.wrapping_add(2);
+        assert_eq!(out.refresh_now().unwrap(), 3);
+        assert_eq!(out.present(&f).unwrap().refresh, 4);
     }
 
     #[test]
