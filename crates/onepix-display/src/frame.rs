@@ -98,17 +98,32 @@ pub struct FrameLayout {
 impl FrameLayout {
     /// Check that the grid fits the frame.
     pub fn check(&self) -> Result<(), DisplayError> {
+        self.check_scaled(1)
+    }
+
+    /// Check that the grid fits the frame when every placement row spans `row_scale` frame
+    /// rows (see [`FrameLayout::render_scaled`]).
+    pub fn check_scaled(&self, row_scale: usize) -> Result<(), DisplayError> {
         let pl = self.placement;
         let side = pl.macro_pixel as usize * self.size;
         if self.size == 0
             || pl.macro_pixel == 0
+            || row_scale == 0
             || pl.origin_column as usize + side > self.width
-            || pl.origin_row as usize + side > self.height
+            || (pl.origin_row as usize + side) * row_scale > self.height
         {
             return Err(DisplayError::Layout {
                 detail: format!(
-                    "{}×{} patterns at {pl:?} do not fit a {}×{} frame",
-                    self.size, self.size, self.width, self.height
+                    "{}×{} patterns at {pl:?}{} do not fit a {}×{} frame",
+                    self.size,
+                    self.size,
+                    if row_scale == 1 {
+                        String::new()
+                    } else {
+                        format!(" with {row_scale} frame rows per placement row")
+                    },
+                    self.width,
+                    self.height
                 ),
             });
         }
@@ -124,7 +139,21 @@ impl FrameLayout {
     /// every pattern pixel a `macro_pixel`² block, every pixel outside the grid black and the
     /// planes past the last pattern dark.
     pub fn render(&self, patterns: &[Pattern], frame: &mut Frame) -> Result<(), DisplayError> {
-        self.check()?;
+        self.render_scaled(patterns, frame, 1)
+    }
+
+    /// [`FrameLayout::render`] with every placement row `row_scale` frame rows tall: the
+    /// placement's `origin_row` and the macro-pixel's height count in units of `row_scale`
+    /// frame rows, its width and `origin_column` in frame columns. A macro-pixel is then
+    /// `macro_pixel` columns × `row_scale · macro_pixel` rows — square on an array whose row
+    /// pitch is `1 / row_scale` of its column pitch (2 on the DLP4500's diamond array).
+    pub fn render_scaled(
+        &self,
+        patterns: &[Pattern],
+        frame: &mut Frame,
+        row_scale: usize,
+    ) -> Result<(), DisplayError> {
+        self.check_scaled(row_scale)?;
         if patterns.len() > PLANES_PER_FRAME {
             return Err(DisplayError::Layout {
                 detail: format!("{} patterns: a frame carries at most 24", patterns.len()),
@@ -152,17 +181,18 @@ impl FrameLayout {
         let pl = self.placement;
         let (ox, oy, mp) = (
             pl.origin_column as usize,
-            pl.origin_row as usize,
+            pl.origin_row as usize * row_scale,
             pl.macro_pixel as usize,
         );
+        let rows = mp * row_scale;
         // One rendered row per grid row, copied to its macro-pixel's mirror rows.
         let mut line = vec![0u32; n * mp];
         for i in 0..n {
             for j in 0..n {
                 line[j * mp..(j + 1) * mp].fill(planes_to_xrgb(words[i * n + j]));
             }
-            for dy in 0..mp {
-                let y = oy + i * mp + dy;
+            for dy in 0..rows {
+                let y = oy + i * rows + dy;
                 let start = y * self.width + ox;
                 frame.pixels[start..start + n * mp].copy_from_slice(&line);
             }
@@ -233,6 +263,57 @@ mod tests {
         // A partial frame leaves the later planes dark.
         layout.render(&patterns[..3], &mut frame).unwrap();
         assert!(frame.pixels().iter().all(|&p| xrgb_to_planes(p) < 8));
+    }
+
+    /// Two frame rows per placement row (the DLP4500's diamond array): pattern pixel (i, j)
+    /// is `mp` columns × `2·mp` rows from row `2·origin_row`, and nothing else is lit.
+    #[test]
+    fn scaled_rows_stretch_each_macro_pixel_twice_as_tall() {
+        let n = 4;
+        let layout = FrameLayout {
+            width: 30,
+            height: 40,
+            size: n,
+            placement: Placement {
+                origin_column: 5,
+                origin_row: 3,
+                macro_pixel: 3,
+            },
+        };
+        let patterns: Vec<Pattern> = (0..24u32)
+            .map(|k| Pattern::Walsh {
+                index: k % 16,
+                polarity: Polarity::Positive,
+            })
+            .collect();
+        let mut frame = Frame::black(1, 1);
+        layout.render_scaled(&patterns, &mut frame, 2).unwrap();
+        for y in 0..40 {
+            for x in 0..30 {
+                let inside = (5..17).contains(&x) && (6..30).contains(&y);
+                let expected = if inside {
+                    let (i, j) = ((y - 6) / 6, (x - 5) / 3);
+                    patterns
+                        .iter()
+                        .enumerate()
+                        .fold(0u32, |w, (k, p)| w | u32::from(p.to_mask(n).get(i, j)) << k)
+                } else {
+                    0
+                };
+                assert_eq!(frame.planes(x, y), expected, "({x}, {y})");
+            }
+        }
+        // 3 + 4·3 = 15 placement rows are 30 frame rows: a 29-row frame is too short.
+        let short = FrameLayout {
+            height: 29,
+            ..layout
+        };
+        let e = short.render_scaled(&patterns, &mut frame, 2).unwrap_err();
+        assert!(
+            e.to_string().contains("2 frame rows per placement row"),
+            "{e}"
+        );
+        assert!(short.check().is_ok());
     }
 
     #[test]

@@ -11,8 +11,8 @@ use crate::daq::{trigger_line, EmulatedDaq, EmulatedDaqConfig, TriggerLight, Tri
 use crate::dlpc900::{EmulatedDlpc900, OpticsView};
 use crate::link::{LinkModel, LinkedTransport};
 use onepix_core::{
-    Detector, DeviceError, DeviceErrorKind, Modulator, ModulatorInfo, PatternBatch, Sample,
-    SequenceTiming,
+    Detector, DeviceError, DeviceErrorKind, Modulator, ModulatorInfo, PatternBatch, Placement,
+    Sample, SequenceTiming,
 };
 use onepix_daq::{DaqDetector, SerialTransport};
 use onepix_hw::dlpc900::{default_placement, Dlpc900, Dlpc900Config, DmdModel};
@@ -262,6 +262,21 @@ pub(crate) fn wire_bench(
     tia_gain_v_per_a: f64,
 ) -> Result<WiredBench, KitError> {
     let size = bench.scene.size();
+    let placement = u32::try_from(size)
+        .ok()
+        .and_then(|n| default_placement(n, dmd))
+        .ok_or(KitError::Placement { size, dmd })?;
+    wire_bench_at(bench, placement, tia_gain_v_per_a)
+}
+
+/// Wire `bench` with the optics looking at `placement` (the engine's placement of the bench's
+/// N×N scene on the modulator).
+pub(crate) fn wire_bench_at(
+    bench: BenchConfig,
+    placement: Placement,
+    tia_gain_v_per_a: f64,
+) -> Result<WiredBench, KitError> {
+    let size = bench.scene.size();
     let bench = OpticalBench::new(bench)?;
     let (sim_dmd, mut sim_detector) = bench.pair();
     // The photodiode sees every pattern the DMD ever shows: arm it once, for good.
@@ -276,10 +291,6 @@ pub(crate) fn wire_bench(
         next: 0,
         scratch: Vec::new(),
     };
-    let placement = u32::try_from(size)
-        .ok()
-        .and_then(|n| default_placement(n, dmd))
-        .ok_or(KitError::Placement { size, dmd })?;
     let optics = TriggeringDmd {
         inner: sim_dmd,
         line,

@@ -20,6 +20,7 @@ pub mod kit_redpitaya;
 #[cfg(test)]
 mod kit_testing;
 pub mod kit_video;
+pub mod kit_video_dlpc350;
 pub mod link;
 pub mod splash;
 
@@ -36,3 +37,4 @@ pub use kit::{EmulatedKit, KitError, KitOptions};
 pub use kit_labjack::{EmulatedLabJackKit, LabJackKitOptions};
 pub use kit_redpitaya::{EmulatedRedPitayaKit, RedPitayaKitOptions};
 pub use kit_video::{EmulatedVideoKit, VideoKitOptions};
+pub use kit_video_dlpc350::{Dlpc350VideoKitOptions, EmulatedDlpc350VideoKit};

@@ -6,7 +6,8 @@
 //! [`protocol::Request`]) and logs every report at `trace` under `onepix_hw::dlpc900` /
 //! `onepix_hw::dlpc350`; [`erle`] packs 24 binary patterns per 24-bit image and compresses
 //! them; [`dlpc900`] implements [`onepix_core::Modulator`]; [`dlpc350`] drives the LightCrafter
-//! 4500's pattern LUT. The DAQ driver will live beside them in `daq/`.
+//! 4500's pattern LUT and, like the DLPC900, its video-pattern mode ([`video`]: what the two
+//! share). The DAQ driver will live beside them in `daq/`.
 #![deny(missing_docs)]
 
 #[macro_use]
@@ -18,6 +19,7 @@ pub mod erle;
 pub mod error;
 pub mod protocol;
 pub mod transport;
+pub mod video;
 
 pub use error::{DlpcError, ProtocolError};
 pub use transport::{HidTransport, Report, TransportError};

@@ -14,12 +14,20 @@ use onepix_daq::{DaqDetector, SerialTransport, UsbBulkTransport, UsbSelector};
 use onepix_display::WindowOutput;
 use onepix_emu::link::LinkModel;
 use onepix_emu::DaqFaults;
-use onepix_emu::{EmulatedKit, EmulatedVideoKit, Fault, KitOptions, VideoKitOptions};
+use onepix_emu::{
+    Dlpc350VideoKitOptions, EmulatedDlpc350VideoKit, EmulatedKit, EmulatedVideoKit, Fault,
+    KitOptions, VideoKitOptions,
+};
+use onepix_hw::dlpc350::video::{
+    Dlpc350Video, VideoConfig as Dlpc350VideoConfig, MAX_FRAMES_PER_BATCH as DLPC350_MAX_FRAMES,
+};
+use onepix_hw::dlpc350::Dlpc350;
 use onepix_hw::dlpc900::triggers::{TriggerOut, Triggers};
 use onepix_hw::dlpc900::video::{Dlpc900Video, VideoConfig, VideoSource};
 use onepix_hw::dlpc900::{Dlpc900, Dlpc900Config, DmdModel, MIN_EXPOSURE_US, REFUSED_DMDS};
 use onepix_hw::erle::LineEnds;
-use onepix_hw::transport::hid::{HidapiTransport, DLPC900_PID, TI_VID};
+use onepix_hw::protocol::DEFAULT_TIMEOUT;
+use onepix_hw::transport::hid::{HidapiTransport, DLPC350_PID, DLPC900_PID, TI_VID};
 use onepix_hw::DlpcError;
 use onepix_physics::{DetectorSpec, PhysicsError};
 use onepix_sim::{BenchConfig, OpticalBench, Scene};
@@ -320,10 +328,18 @@ pub fn open_devices_in(
             what: format!("{:?} modulator with {:?} detector", config.modulator.kind, config.detector.kind),
             why: "a simulated device shares its optics with its simulated partner; use kind = \"simulated\" for both, or hardware (or emulated hardware) for both".to_string(),
         }),
-        (ModulatorKind::Dlpc350, _) => Err(RigError::Unavailable {
-            what: "the DLPC350 as a pattern source".to_string(),
-            why: "the LightCrafter 4500 shows patterns from its flash or video port and cannot receive new images over USB, so onepix cannot upload Walsh–Hadamard patterns to it; use a DLPC900 (LightCrafter 6500/9000)".to_string(),
+        (ModulatorKind::Dlpc350, _) if config.modulator.mode != ModulatorMode::Video => Err(RigError::Unavailable {
+            what: "the DLPC350 in on-the-fly mode".to_string(),
+            why: "the LightCrafter 4500 shows patterns from its flash or video port and cannot receive new images over USB, so onepix cannot upload Walsh–Hadamard patterns to it; set [modulator] mode = \"video\" to send them as frames over HDMI, or use a DLPC900 (LightCrafter 6500/9000)".to_string(),
         }),
+        (ModulatorKind::Dlpc350, _) => match (config.modulator.transport, config.detector.transport) {
+            (Transport::Emulated, Transport::Emulated) => open_emulated_kit(config, size, access),
+            (Transport::Usb, Transport::Usb) => open_hardware(config),
+            _ => Err(RigError::Unavailable {
+                what: "an emulated device next to a real one".to_string(),
+                why: "the emulated DMD and DAQ share simulated optics; set transport = \"emulated\" on both, or on neither".to_string(),
+            }),
+        },
         (ModulatorKind::Dlpc900, DetectorKind::LabjackT7)
             if (config.modulator.transport, config.detector.transport)
                 == (Transport::Emulated, Transport::Emulated) =>
@@ -401,8 +417,14 @@ fn open_emulated_kit(
             "set without nack_command: name the command id to refuse".to_string(),
         ));
     }
+    let dlpc350 = config.modulator.kind == ModulatorKind::Dlpc350;
     let mut options = KitOptions {
-        driver: dlpc900_config(&config.modulator)?,
+        // The DLPC350 kit takes only the link and the DAQ side of these options.
+        driver: if dlpc350 {
+            Dlpc900Config::default()
+        } else {
+            dlpc900_config(&config.modulator)?
+        },
         link: emulated_link(&config.modulator.emulation)?,
         ..KitOptions::default()
     };
@@ -415,6 +437,9 @@ fn open_emulated_kit(
     options.daq.stall_after = faults.stall_after;
     options.daq.stall_s = stall_s;
     options.daq.disconnect_after = faults.disconnect_after;
+    if dlpc350 {
+        return open_emulated_dlpc350_video_kit(config, bench, options);
+    }
     if config.modulator.mode == ModulatorMode::Video {
         return open_emulated_video_kit(config, bench, options);
     }
@@ -506,6 +531,108 @@ fn open_emulated_video_kit(
     })
 }
 
+/// The DLPC350 video-pattern settings `[modulator]` and `[modulator.video]` ask for; the
+/// DLPC900-only fields are refused naming themselves.
+pub fn dlpc350_video_config(m: &ModulatorConfig) -> Result<Dlpc350VideoConfig, RigError> {
+    if m.dmd.is_some() {
+        return Err(invalid(
+            "modulator.dmd",
+            "set for a DLPC350: the LightCrafter 4500's DMD is always the DLP4500; remove it",
+        ));
+    }
+    for (field, set) in [
+        ("modulator.trigger_out1", m.trigger_out1.is_some()),
+        ("modulator.trigger_out2", m.trigger_out2.is_some()),
+        ("modulator.trigger_in1", m.trigger_in1.is_some()),
+        ("modulator.trigger_in2", m.trigger_in2.is_some()),
+    ] {
+        if set {
+            return Err(invalid(
+                field,
+                "a DLPC900 setting: in video-pattern mode the DLPC350 follows the input's VSYNC; remove it",
+            ));
+        }
+    }
+    let v = &m.video;
+    if v.source != VideoSourceName::Hdmi {
+        return Err(invalid(
+            "modulator.video.source",
+            "\"displayport\" is refused: the LightCrafter 4500's video input is HDMI; allowed \"hdmi\"",
+        ));
+    }
+    let mut video = Dlpc350VideoConfig {
+        leds: m.illumination.led_bits(),
+        ..Dlpc350VideoConfig::default()
+    };
+    if let Some(frames) = v.frames_per_batch {
+        if !(1..=DLPC350_MAX_FRAMES).contains(&frames) {
+            return Err(invalid(
+                "modulator.video.frames_per_batch",
+                format!(
+                    "{frames} is out of range: allowed 1..={DLPC350_MAX_FRAMES} on a DLPC350 (its 128-entry LUT holds {DLPC350_MAX_FRAMES} frames of 24 patterns)"
+                ),
+            ));
+        }
+        video.frames_per_batch = frames;
+    }
+    if let Some(ms) = m.timeout_ms {
+        modulator_timeout(Some(ms))?;
+    }
+    Ok(video)
+}
+
+/// The emulated LightCrafter 4500 in video-pattern mode: frames over the emulated HDMI cable.
+fn open_emulated_dlpc350_video_kit(
+    config: &Config,
+    bench: BenchConfig,
+    kit: KitOptions,
+) -> Result<Devices, RigError> {
+    let m = &config.modulator;
+    let refresh_hz = m.video.refresh_hz.unwrap_or(60.0);
+    if !(refresh_hz.is_finite() && (1.0..=120.0).contains(&refresh_hz)) {
+        return Err(invalid(
+            "modulator.video.refresh_hz",
+            format!("{refresh_hz} is out of range: allowed 1..=120 Hz on a DLPC350"),
+        ));
+    }
+    let options = Dlpc350VideoKitOptions {
+        link: kit.link,
+        daq: kit.daq,
+        tia_gain_v_per_a: kit.tia_gain_v_per_a,
+        video: dlpc350_video_config(m)?,
+        refresh_hz,
+    };
+    let kit = EmulatedDlpc350VideoKit::open(bench, options).map_err(|e| invalid("modulator", e))?;
+    let e = m.emulation;
+    if let Some(command) = e.nack_command {
+        kit.dmd.inject_fault(Fault::Nack {
+            command,
+            code: e.nack_code.unwrap_or(1),
+        });
+    }
+    if let Some(command) = e.stall_command {
+        kit.dmd.inject_fault(Fault::Stall { command });
+    }
+    if let Some(reports) = e.disconnect_after {
+        kit.dmd.inject_fault(Fault::DisconnectAfter { reports });
+    }
+    let EmulatedDlpc350VideoKit {
+        modulator,
+        detector,
+        dmd,
+        daq,
+    } = kit;
+    Ok(Devices {
+        modulator: Box::new(modulator),
+        detector: Box::new(detector),
+        description: format!(
+            "DLPC350 driver in video-pattern mode (emulated {refresh_hz} Hz output) + serial DAQ driver on the emulated LightCrafter 4500 kit ({}, {})",
+            config.bench.fidelity, config.bench.scene
+        ),
+        keep_alive: Some(Box::new((dmd, daq))),
+    })
+}
+
 /// The link model `[modulator.emulation]` asks for between the driver and the emulated
 /// controller.
 pub fn emulated_link(e: &ModulatorEmulation) -> Result<LinkModel, RigError> {
@@ -587,16 +714,7 @@ fn dlpc900_triggers(m: &ModulatorConfig) -> Result<Triggers, RigError> {
 /// The DLPC900 driver settings `[modulator]` asks for.
 pub fn dlpc900_config(m: &ModulatorConfig) -> Result<Dlpc900Config, RigError> {
     let defaults = Dlpc900Config::default();
-    let timeout = match m.timeout_ms {
-        None => defaults.timeout,
-        Some(ms) if (1..=60_000).contains(&ms) => std::time::Duration::from_millis(ms),
-        Some(ms) => {
-            return Err(invalid(
-                "modulator.timeout_ms",
-                format!("{ms} is out of range: allowed 1..=60000"),
-            ))
-        }
-    };
+    let timeout = modulator_timeout(m.timeout_ms)?.unwrap_or(defaults.timeout);
     let dmd = match m.dmd {
         None | Some(DmdName::Dlp6500) => DmdModel::Dlp6500,
         Some(DmdName::Dlp9000) => DmdModel::Dlp9000,
@@ -627,24 +745,76 @@ pub fn dlpc900_config(m: &ModulatorConfig) -> Result<Dlpc900Config, RigError> {
     })
 }
 
+/// `[modulator] timeout_ms` as a duration, checked (`None`: the driver's default).
+fn modulator_timeout(ms: Option<u64>) -> Result<Option<std::time::Duration>, RigError> {
+    match ms {
+        None => Ok(None),
+        Some(ms) if (1..=60_000).contains(&ms) => Ok(Some(std::time::Duration::from_millis(ms))),
+        Some(ms) => Err(invalid(
+            "modulator.timeout_ms",
+            format!("{ms} is out of range: allowed 1..=60000"),
+        )),
+    }
+}
+
+/// The X11 window a real controller's video-pattern mode presents on (`[modulator.video]
+/// display`); the DRM/KMS output is refused with the reason.
+fn open_window(m: &ModulatorConfig) -> Result<WindowOutput, RigError> {
+    match (&m.video.display, &m.video.output) {
+        (Some(display), _) => WindowOutput::open(display)
+            .map_err(|e| invalid("modulator.video.display", e.to_string())),
+        (None, target) => Err(RigError::Unavailable {
+            what: format!(
+                "video-pattern mode on real hardware ({})",
+                target.as_deref().unwrap_or("no output")
+            ),
+            why: "only the X11 window output is built (set [modulator.video] display = \":0\"); the DRM/KMS output (output = \"HDMI-A-1\") is not yet".to_string(),
+        }),
+    }
+}
+
+/// A real LightCrafter 4500 in video-pattern mode: the window output first (the controller
+/// locks to its frames), then the controller over USB.
+fn open_dlpc350_hardware(m: &ModulatorConfig) -> Result<Box<dyn Modulator>, RigError> {
+    let video = dlpc350_video_config(m)?;
+    let output = open_window(m)?;
+    let timeout = modulator_timeout(m.timeout_ms)?.unwrap_or(DEFAULT_TIMEOUT);
+    let transport = match &m.path {
+        Some(path) => HidapiTransport::open_path(path),
+        None => HidapiTransport::open(m.vid.unwrap_or(TI_VID), m.pid.unwrap_or(DLPC350_PID)),
+    };
+    let dlpc = transport
+        .map_err(|source| DlpcError::Transport {
+            command: "open",
+            source,
+        })
+        .and_then(|t| Dlpc350::new(t, timeout))
+        .map_err(|e| invalid("modulator", format!("cannot open the DLPC350: {e}")))?;
+    let video = Dlpc350Video::new(dlpc, output, video).map_err(|e| {
+        invalid(
+            "modulator",
+            format!("cannot set the DLPC350 up for video: {e}"),
+        )
+    })?;
+    Ok(Box::new(video))
+}
+
 fn open_hardware(config: &Config) -> Result<Devices, RigError> {
     let m = &config.modulator;
+    let (modulator, name) = if m.kind == ModulatorKind::Dlpc350 {
+        (open_dlpc350_hardware(m)?, "DLPC350")
+    } else {
+        (open_dlpc900_hardware(m)?, "DLPC900")
+    };
+    open_hardware_detector(config, modulator, name)
+}
+
+/// A real DLPC900, in video-pattern mode on a window output when `mode = "video"`.
+fn open_dlpc900_hardware(m: &ModulatorConfig) -> Result<Box<dyn Modulator>, RigError> {
     // Video mode needs its output before the controller: the DRM/KMS output is not built yet.
-    let window = match (m.mode, &m.video.display, &m.video.output) {
-        (ModulatorMode::Video, Some(display), _) => Some(
-            WindowOutput::open(display)
-                .map_err(|e| invalid("modulator.video.display", e.to_string()))?,
-        ),
-        (ModulatorMode::Video, None, target) => {
-            return Err(RigError::Unavailable {
-                what: format!(
-                    "video-pattern mode on real hardware ({})",
-                    target.as_deref().unwrap_or("no output")
-                ),
-                why: "only the X11 window output is built (set [modulator.video] display = \":0\"); the DRM/KMS output (output = \"HDMI-A-1\") is not yet".to_string(),
-            });
-        }
-        _ => None,
+    let window = match m.mode {
+        ModulatorMode::Video => Some(open_window(m)?),
+        ModulatorMode::OnTheFly => None,
     };
     let dlp_config = dlpc900_config(m)?;
     let modulator = match &m.path {
@@ -668,6 +838,15 @@ fn open_hardware(config: &Config) -> Result<Devices, RigError> {
         ),
         None => Box::new(modulator),
     };
+    Ok(modulator)
+}
+
+/// The real DAQ next to a real controller `name`.
+fn open_hardware_detector(
+    config: &Config,
+    modulator: Box<dyn Modulator>,
+    name: &str,
+) -> Result<Devices, RigError> {
     let d = &config.detector;
     let detector: Box<dyn Detector> = match d.kind {
         DetectorKind::DaqSerial => {
@@ -703,14 +882,14 @@ fn open_hardware(config: &Config) -> Result<Devices, RigError> {
         DetectorKind::Simulated => {
             return Err(invalid(
                 "detector.kind",
-                "a real DLPC900 needs a real DAQ (daq-serial or daq-usb)",
+                format!("a real {name} needs a real DAQ (daq-serial or daq-usb)"),
             ))
         }
     };
     Ok(Devices {
         modulator,
         detector,
-        description: format!("DLPC900 over USB with {:?} DAQ", d.kind),
+        description: format!("{name} over USB with {:?} DAQ", d.kind),
         keep_alive: None,
     })
 }
@@ -1075,5 +1254,86 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("modulator.video.display"), "{err}");
+    }
+
+    /// `kind = "dlpc350"`, `mode = "video"` on the emulated kit opens the DLPC350 driver in
+    /// video-pattern mode over the emulated HDMI cable; bad video values and DLPC900-only
+    /// fields name themselves; on-the-fly mode keeps its refusal; real hardware needs a window.
+    #[test]
+    fn dlpc350_video_mode_opens_the_lightcrafter_4500_kit_and_checks_its_fields() {
+        let base = include_str!("../../../deploy/emulated-kit.toml");
+        let text = format!("{base}\n[modulator.video]\nrefresh_hz = 120\nframes_per_batch = 2\n")
+            .replace(
+                "kind = \"dlpc900\"\ntransport = \"emulated\"",
+                "kind = \"dlpc350\"\ntransport = \"emulated\"\nmode = \"video\"",
+            );
+        let config = Config::from_toml_str(&text, "kit").unwrap();
+        assert_eq!(config.modulator.kind, ModulatorKind::Dlpc350);
+        let devices = open_devices(&config, 8, Path::new(".")).unwrap();
+        let info = devices.modulator.describe();
+        assert!(
+            info.model.contains("DLPC350") && info.model.contains("video-pattern"),
+            "{}",
+            info.model
+        );
+        assert!(info.model.contains("120 Hz"), "{}", info.model);
+        assert_eq!((info.columns, info.rows), (912, 570));
+        assert_eq!(info.pattern_memory, 48);
+        assert!(devices.description.contains("LightCrafter 4500"));
+        drop(devices);
+        let err = |c: &Config| {
+            open_devices(c, 8, Path::new("."))
+                .err()
+                .unwrap()
+                .to_string()
+        };
+        let mut bad = config.clone();
+        bad.modulator.video.refresh_hz = Some(144.0);
+        let e = err(&bad);
+        assert!(
+            e.contains("modulator.video.refresh_hz") && e.contains("1..=120"),
+            "{e}"
+        );
+        let mut bad = config.clone();
+        bad.modulator.video.frames_per_batch = Some(6);
+        let e = err(&bad);
+        assert!(
+            e.contains("modulator.video.frames_per_batch") && e.contains("1..=5"),
+            "{e}"
+        );
+        let mut bad = config.clone();
+        bad.modulator.video.source = VideoSourceName::Displayport;
+        let e = err(&bad);
+        assert!(
+            e.contains("modulator.video.source") && e.contains("hdmi"),
+            "{e}"
+        );
+        let mut bad = config.clone();
+        bad.modulator.dmd = Some(DmdName::Dlp6500);
+        assert!(err(&bad).contains("modulator.dmd"));
+        let mut bad = config.clone();
+        bad.modulator.trigger_in1 = Some(Default::default());
+        assert!(err(&bad).contains("modulator.trigger_in1"));
+        let mut bad = config.clone();
+        bad.modulator.timeout_ms = Some(0);
+        assert!(err(&bad).contains("modulator.timeout_ms"));
+        // On-the-fly mode on a DLPC350 is still refused, pointing at video mode.
+        let mut otf = config.clone();
+        otf.modulator.mode = ModulatorMode::OnTheFly;
+        let e = err(&otf);
+        assert!(
+            e.contains("DLPC350") && e.contains("mode = \"video\""),
+            "{e}"
+        );
+        // Real hardware: no window, the reason; a display that is not there, the field.
+        let mut real = config;
+        real.modulator.transport = Transport::Usb;
+        real.detector.transport = Transport::Usb;
+        let e = err(&real);
+        assert!(e.contains("video-pattern mode on real hardware"), "{e}");
+        real.modulator.video.display = Some(":1234567".into());
+        assert!(err(&real).contains("modulator.video.display"));
+        real.detector.transport = Transport::Emulated;
+        assert!(err(&real).contains("emulated"));
     }
 }

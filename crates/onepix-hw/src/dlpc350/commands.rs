@@ -288,6 +288,157 @@ impl Validate {
 }
 write_command!(Validate, 0x1A1A, "0x1A1A validate");
 
+/// Parallel-port bit depth of 0x1A00 bits 5:3 (`DLPC350_SetInputSource`'s `portWidth`).
+pub const PORT_WIDTH_24: u8 = 1;
+
+/// Input source selection (0x1A00, `DLPC350_SetInputSource`): byte = source | port width << 3.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InputSourceSelect {
+    /// 0 parallel interface, 1 internal test pattern, 2 flash, 3 FPD-link.
+    pub source: u8,
+    /// Parallel interface bit depth: 0 30, 1 24, 2 20, 3 16, 4 10, 5 8 bits.
+    pub port_width: u8,
+}
+
+impl InputSourceSelect {
+    /// The 24-bit parallel port video-pattern mode reads (byte 0x08).
+    pub const PARALLEL_24: Self = Self {
+        source: 0,
+        port_width: PORT_WIDTH_24,
+    };
+
+    fn bytes(&self) -> Vec<u8> {
+        vec![(self.source & 0x07) | (self.port_width & 0x07) << 3]
+    }
+}
+write_command!(InputSourceSelect, 0x1A00, "0x1A00 input source selection");
+
+/// Pixel format (0x1A02, `DLPC350_SetPixelFormat`): 0 RGB 4:4:4, 1 YCrCb 4:4:4, 2 YCrCb 4:2:2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PixelFormat(pub u8);
+impl PixelFormat {
+    /// RGB 4:4:4: every colour bit reaches its bit plane untouched.
+    pub const RGB444: Self = Self(0);
+
+    fn bytes(&self) -> Vec<u8> {
+        vec![self.0]
+    }
+}
+write_command!(PixelFormat, 0x1A02, "0x1A02 pixel format");
+
+/// Port 1 clock (0x1A03, `DLPC350_SetPortClock`): 0 clock A, 1 clock B, 2 clock C.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PortClock(pub u8);
+impl PortClock {
+    /// Check the clock's range.
+    pub fn validate(&self) -> Result<(), DlpcError> {
+        if self.0 > 2 {
+            return Err(DlpcError::invalid(
+                "port_clock",
+                self.0,
+                "0..=2 (clock A, B, C)",
+            ));
+        }
+        Ok(())
+    }
+
+    fn bytes(&self) -> Vec<u8> {
+        vec![self.0]
+    }
+}
+write_command!(PortClock, 0x1A03, "0x1A03 port clock");
+
+/// Data channel swap (0x1A37, `DLPC350_SetDataChannelSwap`): byte = port << 7 | swap. The
+/// controller reads sub-channel A as green, B as red, C as blue; swap 0 keeps ABC, 1 CAB, 2
+/// BCA, 3 ACB, 4 BAC, 5 CBA.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DataChannelSwap {
+    /// 0 port 1 (parallel), 1 port 2 (FPD-link).
+    pub port: u8,
+    /// Sub-channel mapping, 0..=5.
+    pub swap: u8,
+}
+
+impl DataChannelSwap {
+    /// Check every field's range.
+    pub fn validate(&self) -> Result<(), DlpcError> {
+        if self.port > 1 {
+            return Err(DlpcError::invalid("channel_swap.port", self.port, "0..=1"));
+        }
+        if self.swap > 5 {
+            return Err(DlpcError::invalid("channel_swap.swap", self.swap, "0..=5"));
+        }
+        Ok(())
+    }
+
+    fn bytes(&self) -> Vec<u8> {
+        vec![(self.port & 1) << 7 | (self.swap & 0x07)]
+    }
+}
+write_command!(DataChannelSwap, 0x1A37, "0x1A37 data channel swap");
+
+/// Video signal status bits 1:0 (`SOURCE_LOCK_MASK` of TI's dlpc350_api.cpp).
+pub const SOURCE_LOCK_MASK: u8 = 0x03;
+/// Video signal status bits 1:0 of a locked source (`SOURCE_LOCKED`).
+pub const SOURCE_LOCKED: u8 = 0x02;
+
+/// Video signal status (0x071C read, 28 bytes; `DLPC350_GetVideoSignalStatus`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VideoSignalStatus;
+
+/// What 0x071C reports: the lock bits and the active resolution of the incoming signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VideoSignal {
+    /// Byte 0 bits 1:0 ([`SOURCE_LOCKED`] when locked).
+    pub status: u8,
+    /// Bytes 2:1, horizontal resolution.
+    pub h_res: u16,
+    /// Bytes 4:3, vertical resolution.
+    pub v_res: u16,
+}
+
+impl VideoSignal {
+    /// The source is locked (`DLPC350_isSourceLocked`).
+    pub fn locked(&self) -> bool {
+        self.status & SOURCE_LOCK_MASK == SOURCE_LOCKED
+    }
+}
+
+impl crate::protocol::Request for VideoSignalStatus {
+    type Response = VideoSignal;
+    fn command(&self) -> u16 {
+        0x071C
+    }
+    fn name(&self) -> &'static str {
+        "0x071C video signal status"
+    }
+    fn is_read(&self) -> bool {
+        true
+    }
+    fn payload(&self) -> Vec<u8> {
+        Vec::new()
+    }
+    fn parse_response(&self, data: &[u8]) -> Result<VideoSignal, crate::error::ProtocolError> {
+        crate::protocol::need(data, 28, "28 video signal status bytes")?;
+        Ok(VideoSignal {
+            status: data[0] & SOURCE_LOCK_MASK,
+            h_res: u16::from_le_bytes([data[1], data[2]]),
+            v_res: u16::from_le_bytes([data[3], data[4]]),
+        })
+    }
+}
+
+/// Pattern LUT entries from the mailbox address on, in one message (0x1A34 with the pattern
+/// mailbox open, 3 bytes each: what `DLPC350_SendPatLut` sends).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MailboxEntries(pub Vec<PatternEntry>);
+impl MailboxEntries {
+    fn bytes(&self) -> Vec<u8> {
+        self.0.iter().flat_map(|e| e.to_bytes()).collect()
+    }
+}
+write_command!(MailboxEntries, 0x1A34, "0x1A34 mailbox data (pattern LUT)");
+
 #[cfg(test)]
 mod tests {
     use super::*;

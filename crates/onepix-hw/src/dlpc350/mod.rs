@@ -1,10 +1,13 @@
 //! DLPC350 (LightCrafter 4500) driver: pattern sequences from flash images through the LUT
 //! mailbox, exposure / frame period, validation, start / stop.
 //!
-//! The DLPC350 cannot take images over USB (patterns come from flash or the video port), so it
-//! does not implement [`onepix_core::Modulator`]; it configures sequences of stored bit planes.
+//! The DLPC350 cannot take images over USB (patterns come from flash or the video port), so
+//! [`Dlpc350`] does not implement [`onepix_core::Modulator`]; it configures sequences of stored
+//! bit planes. [`video::Dlpc350Video`] does: in video-pattern mode the patterns arrive as the
+//! frames of its video port.
 
 pub mod commands;
+pub mod video;
 
 use crate::error::DlpcError;
 use crate::protocol::{Request, Session, Target, DEFAULT_TIMEOUT};

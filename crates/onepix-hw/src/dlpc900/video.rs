@@ -21,7 +21,7 @@ use super::{to_us, Dlpc900, DmdModel, DEVICE, MIN_EXPOSURE_US};
 use crate::error::DlpcError;
 use crate::protocol::Request;
 use crate::transport::{HidTransport, REPORT_LEN};
-use onepix_core::pairing::{ModulatorReport, PERIOD_TOLERANCE};
+use onepix_core::pairing::ModulatorReport;
 use onepix_core::{
     DeviceError, LinkUsage, Modulator, ModulatorInfo, PatternBatch, SequenceTiming, TriggerMode,
 };
@@ -315,33 +315,12 @@ impl<T: HidTransport, O: FrameOutput> Dlpc900Video<T, O> {
         self.runs_misshown
     }
 
-    /// The frame period of the output, in microseconds.
-    fn frame_period_us(&self) -> f64 {
-        1e6 / self.output.info().refresh_hz
-    }
-
     /// Check that 24 patterns of `period_us` fit one refresh, and that the gap they leave
     /// before the next VSYNC stays within the engine's trigger-time tolerance (the first
     /// pattern of a frame then comes one period after the last of the previous frame, give or
-    /// take [`PERIOD_TOLERANCE`]).
+    /// take [`onepix_core::pairing::PERIOD_TOLERANCE`]; [`crate::video::check_frame_period`]).
     pub fn check_period(&self, period_us: u32) -> Result<(), DlpcError> {
-        let frame_us = self.frame_period_us();
-        let planes = PLANES_PER_FRAME as f64;
-        let longest = (frame_us / planes).floor();
-        let shortest = (frame_us / (planes + PERIOD_TOLERANCE)).ceil();
-        let p = f64::from(period_us);
-        if !(shortest..=longest).contains(&p) {
-            return Err(DlpcError::invalid(
-                "exposure_s + dark_time_s",
-                format!("{period_us} µs"),
-                format!(
-                    "{shortest} µs ..= {longest} µs at {} Hz: 24 patterns fill one refresh of \
-                     {frame_us:.1} µs, leaving under a quarter period before the next VSYNC",
-                    self.output.info().refresh_hz
-                ),
-            ));
-        }
-        Ok(())
+        crate::video::check_frame_period(self.output.info().refresh_hz, period_us)
     }
 
     /// 24 LUT entries (entry `k` shows plane `k`, entry 0 waits for VSYNC) — fewer for a
