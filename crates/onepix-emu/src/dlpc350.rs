@@ -71,11 +71,15 @@ struct VideoPort {
     frames: u64,
     /// The buffer the port writes: the latest frame and its refresh.
     back: Option<(Arc<Frame>, u64)>,
-    /// The buffer the sequence shows, with its cells decoded once (`None`: no view).
-    front: Option<(u64, Option<Result<Vec<u32>, String>>)>,
+    /// The buffer the sequence shows: its refresh, and its cells decoded once (`None`: no
+    /// view).
+    front: Option<(u64, Option<Cells>)>,
     /// The video-pattern run started and not yet through.
     run: Option<VideoRun>,
 }
+
+/// A frame's cells as [`diamond_cells`] reads them, or why they do not decode.
+type Cells = Result<Vec<u32>, String>;
 
 /// A video-pattern sequence running: its LUT, how many patterns it shows, what it showed.
 #[derive(Debug)]
@@ -452,8 +456,8 @@ impl Dlpc350Model {
             bits |= validation::GAP;
         }
         // DLPU010's LUT rules as the API states them: bit depth 1..=8, a 1-bit pattern number
-        // at most 24 (24: the fill), and the first entry triggered (TI's GUI: "First Item must
-        // be triggered").
+        // at most 24 (24: the fill); and the first entry triggered, as TI's LightCrafter 4500
+        // GUI logic refuses otherwise ("First Item must be triggered").
         let bad = |p: &PatternEntry| {
             !(1..=8).contains(&p.bit_depth) || (p.bit_depth == 1 && p.pattern_number > 24)
         };
@@ -563,7 +567,7 @@ impl Handler for Dlpc350Model {
             }
             (0x1A34, false, words) if self.mailbox == 2 && !words.is_empty() => {
                 // 3 bytes per entry (DLPC350_SendPatLut sends the whole LUT in one message).
-                if words.len() % 3 != 0 {
+                if !words.len().is_multiple_of(3) {
                     return nack(6, "pattern LUT data is not whole 3-byte entries");
                 }
                 for word in words.chunks_exact(3) {

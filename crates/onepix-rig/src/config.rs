@@ -119,7 +119,8 @@ pub struct ModulatorConfig {
     /// Faults the emulated controller injects (transport = "emulated" only).
     pub emulation: ModulatorEmulation,
     /// How patterns reach a DLPC900: "on-the-fly" (default, uploaded over USB) or "video" (the
-    /// frames of an HDMI / DisplayPort input, nothing uploaded).
+    /// frames of an HDMI / DisplayPort input, nothing uploaded). A DLPC350 needs "video": it
+    /// cannot take images over USB.
     pub mode: ModulatorMode,
     /// The video input of `mode = "video"`.
     pub video: VideoSettings,
@@ -157,10 +158,11 @@ pub struct VideoSettings {
     pub output: Option<String>,
     /// An X11 / Wayland display for a full-screen window instead, e.g. ":0".
     pub display: Option<String>,
-    /// Refresh of the emulated output, Hz, 1..=240 (default 60; transport = "emulated" only:
-    /// real outputs report their own).
+    /// Refresh of the emulated output, Hz, 1..=240 (1..=120 on a DLPC350; default 60;
+    /// transport = "emulated" only: real outputs report their own).
     pub refresh_hz: Option<f64>,
-    /// Frames per engine batch, 1..=10000 (default 60: one second at 60 Hz).
+    /// Frames per engine batch, 1..=10000 (default 60: one second at 60 Hz); 1..=5 on a DLPC350
+    /// (default 5: its 128-entry LUT holds five frames of 24 patterns).
     pub frames_per_batch: Option<usize>,
 }
 

@@ -55,7 +55,7 @@ pub const COLUMNS: u32 = 912;
 pub const ROWS: u32 = 1140;
 /// Mirror rows per square cell: the diamond array's row pitch is half its column pitch.
 pub const ROW_SCALE: u32 = 2;
-/// Shortest 1-bit exposure, µs (the DLPC350's 4225 Hz 1-bit rate; TI's GUI minimum).
+/// Shortest 1-bit exposure, µs (the DLPC350's 4225 Hz 1-bit rate).
 pub const MIN_EXPOSURE_US: u32 = 235;
 /// Frames one LUT holds: 128 entries (0x1A31 byte 0) of 24 patterns each.
 pub const MAX_FRAMES_PER_BATCH: usize = 128 / PLANES_PER_FRAME;
@@ -122,7 +122,7 @@ impl VideoConfig {
 /// its frame), the first of each frame triggered by VSYNC and swapping the buffer to the new
 /// frame, a black fill after it when the pattern has a dark time.
 pub fn video_lut_entry(k: usize, insert_black: bool, leds: u8) -> PatternEntry {
-    let first = k % PLANES_PER_FRAME == 0;
+    let first = k.is_multiple_of(PLANES_PER_FRAME);
     PatternEntry {
         trigger: if first {
             TRIGGER_VSYNC
