@@ -427,6 +427,9 @@ impl Dlpc350Model {
             .flatten()
             .copied()
             .collect();
+        if order.is_empty() {
+            return nack(5, "no pattern LUT entries");
+        }
         // Play once shows the patterns to display; repeat runs until stopped.
         let to_show = if self.repeat {
             usize::MAX
@@ -493,7 +496,7 @@ impl Handler for Dlpc350Model {
             (0x1A0C, true, _) => Outcome::Ack(vec![u8::from(self.running) << 1]),
             (0x071C, true, _) => Outcome::Ack(self.video_signal_status()),
             (0x1A00, false, [b]) => {
-                if self.video.source != *b {
+                if self.video.source != *b & 0x3F {
                     // Another source or width: the lock waits for the next frame.
                     self.video.locked = false;
                 }

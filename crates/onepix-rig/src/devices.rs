@@ -1280,7 +1280,28 @@ mod tests {
         assert_eq!((info.columns, info.rows), (912, 570));
         assert_eq!(info.pattern_memory, 48);
         assert!(devices.description.contains("LightCrafter 4500"));
-        drop(devices);
+        // The opened driver shows a batch: 48 patterns, two frames at the engine's placement.
+        let mut modulator = devices.modulator;
+        let batch = onepix_core::PatternBatch {
+            size: 8,
+            patterns: (0..48u32)
+                .map(|k| onepix_core::Pattern::Walsh {
+                    index: k,
+                    polarity: onepix_core::Polarity::Positive,
+                })
+                .collect(),
+            placement: onepix_core::Placement::centred(8, info.columns, info.rows).unwrap(),
+        };
+        modulator.load(&batch).unwrap();
+        modulator
+            .start(&onepix_core::SequenceTiming {
+                exposure_s: 345e-6,
+                dark_time_s: 0.0,
+                trigger: onepix_core::TriggerMode::Internal,
+            })
+            .unwrap();
+        assert_eq!(modulator.last_run_report().shown_as_loaded, None);
+        drop((modulator, devices.detector, devices.keep_alive));
         let err = |c: &Config| {
             open_devices(c, 8, Path::new("."))
                 .err()
