@@ -347,7 +347,8 @@ mod tests {
         assert_eq!(clean.state(), RunState::Completed, "{:?}", clean.error);
         assert_eq!(clean.record.counts.patterns_reshown, 0);
         let mut kit = EmulatedVideoKit::open(noiseless_bench(n), options).unwrap();
-        // Each start reads the count three times; the third read follows the start command.
+        // Each start reads the count before frame 0, before the start command and after it:
+        // the third read is the one after the first batch's start.
         kit.modulator
             .output_mut()
             .inject(Glitch::RefreshBeforeRead { read: 3 });

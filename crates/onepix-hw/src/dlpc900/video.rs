@@ -21,13 +21,12 @@ use super::{to_us, Dlpc900, DmdModel, DEVICE, MIN_EXPOSURE_US};
 use crate::error::DlpcError;
 use crate::protocol::Request;
 use crate::transport::{HidTransport, REPORT_LEN};
-use onepix_core::pairing::{ModulatorReport, PERIOD_TOLERANCE};
+use crate::video::start_and_present;
+use onepix_core::pairing::ModulatorReport;
 use onepix_core::{
     DeviceError, LinkUsage, Modulator, ModulatorInfo, PatternBatch, SequenceTiming, TriggerMode,
 };
-use onepix_display::{
-    first_misshown, Frame, FrameLayout, FrameOutput, FrameStamp, PLANES_PER_FRAME,
-};
+use onepix_display::{Frame, FrameLayout, FrameOutput, PLANES_PER_FRAME};
 use std::time::Instant;
 
 /// Main status (0x1A0C) bit 3: the external video source is locked.
@@ -317,33 +316,12 @@ impl<T: HidTransport, O: FrameOutput> Dlpc900Video<T, O> {
         self.runs_misshown
     }
 
-    /// The frame period of the output, in microseconds.
-    fn frame_period_us(&self) -> f64 {
-        1e6 / self.output.info().refresh_hz
-    }
-
     /// Check that 24 patterns of `period_us` fit one refresh, and that the gap they leave
     /// before the next VSYNC stays within the engine's trigger-time tolerance (the first
     /// pattern of a frame then comes one period after the last of the previous frame, give or
-    /// take [`PERIOD_TOLERANCE`]).
+    /// take [`onepix_core::pairing::PERIOD_TOLERANCE`]; [`crate::video::check_frame_period`]).
     pub fn check_period(&self, period_us: u32) -> Result<(), DlpcError> {
-        let frame_us = self.frame_period_us();
-        let planes = PLANES_PER_FRAME as f64;
-        let longest = (frame_us / planes).floor();
-        let shortest = (frame_us / (planes + PERIOD_TOLERANCE)).ceil();
-        let p = f64::from(period_us);
-        if !(shortest..=longest).contains(&p) {
-            return Err(DlpcError::invalid(
-                "exposure_s + dark_time_s",
-                format!("{period_us} µs"),
-                format!(
-                    "{shortest} µs ..= {longest} µs at {} Hz: 24 patterns fill one refresh of \
-                     {frame_us:.1} µs, leaving under a quarter period before the next VSYNC",
-                    self.output.info().refresh_hz
-                ),
-            ));
-        }
-        Ok(())
+        crate::video::check_frame_period(self.output.info().refresh_hz, period_us)
     }
 
     /// 24 LUT entries (entry `k` shows plane `k`, entry 0 waits for VSYNC) — fewer for a
@@ -465,73 +443,31 @@ impl<T: HidTransport, O: FrameOutput> Dlpc900Video<T, O> {
         result
     }
 
-    /// Put the batch's first frame on the output, start the sequence while it is there, and
-    /// present the other frames one refresh each; then let the controller see as many
-    /// refreshes as the batch has frames, and note from the frame counter which patterns were
-    /// shown as loaded.
-    ///
-    /// Frame 0 goes out before the start so that whichever VSYNC the started sequence takes
-    /// first, it takes frame 0: started while some other frame is on the output, the
-    /// controller would show that frame's planes as the first 24 patterns, and no frame
-    /// counter could tell. What the counter cannot tell is which VSYNC that was when one fell
-    /// while the start command was in flight; the controller then took frame 0 at it or at
-    /// the next one, so only frame 0 is vouched for.
+    /// Start the sequence on the batch's first frame and present the rest, one refresh each,
+    /// noting from the frame counter which patterns were shown as loaded
+    /// ([`start_and_present`]).
     fn show(&mut self, batch: &PatternBatch) -> Result<(), DlpcError> {
-        let info = self.output.info().clone();
-        let display =
-            |e| DlpcError::invalid("output", format!("{}: {e}", info.name), "a working output");
+        let refresh_hz = self.output.info().refresh_hz;
         let layout = layout(batch, self.dlpc.config().dmd);
-        let frames = FrameLayout::frames_for(batch.patterns.len());
-        let mut chunks = batch.patterns.chunks(PLANES_PER_FRAME);
-        let mut stamps = Vec::with_capacity(frames);
-        let mut base = self.output.refresh_now().map_err(display)?;
-        let mut vsync_during_start = false;
-        if let Some(first) = chunks.next() {
-            layout
-                .render(first, &mut self.frame)
-                .map_err(|e| DlpcError::invalid("placement", e, "inside the frame"))?;
-            let on_output = self.output.present(&self.frame).map_err(display)?;
-            let before = self.output.refresh_now().map_err(display)?;
-            self.dlpc
-                .session
-                .send_command(&PatternStartStop(SequenceAction::Start))?;
-            self.dlpc.running = true;
-            base = self.output.refresh_now().map_err(display)?;
-            vsync_during_start = base != before;
-            // The controller takes frame 0 at refresh `base + 1`: frame 1 must not replace it
-            // before then.
-            self.output.hold(1).map_err(display)?;
-            stamps.push(FrameStamp {
-                presented: on_output.presented,
-                refresh: base + 1,
-            });
-        }
-        for chunk in chunks {
-            layout
-                .render(chunk, &mut self.frame)
-                .map_err(|e| DlpcError::invalid("placement", e, "inside the frame"))?;
-            stamps.push(self.output.present(&self.frame).map_err(display)?);
-        }
-        // The input sees a frame at every refresh: after a drop the controller still waits for
-        // its last frames, which the output's held frame gives it.
-        let seen = stamps.last().map_or(base, |s| s.refresh) - base;
-        if seen < frames as u64 {
-            self.output.hold(frames as u64 - seen).map_err(display)?;
-        }
-        self.frames_shown += frames as u64;
-        let unvouched = (vsync_during_start && frames > 1).then_some(1);
-        let misshown = match (first_misshown(base, &stamps), unvouched) {
-            (Some(f), Some(u)) => Some(f.min(u)),
-            (f, u) => f.or(u),
-        };
-        if misshown.is_some() {
+        let dlpc = &mut self.dlpc;
+        let presented = start_and_present(
+            &mut self.output,
+            &mut self.frame,
+            &batch.patterns,
+            |chunk, frame| layout.render(chunk, frame),
+            || {
+                dlpc.session
+                    .send_command(&PatternStartStop(SequenceAction::Start))?;
+                dlpc.running = true;
+                Ok(())
+            },
+        )?;
+        self.frames_shown += presented.frames as u64;
+        if presented.first_misshown.is_some() {
             self.runs_misshown += 1;
         }
-        self.report = ModulatorReport {
-            patterns_shown: None,
-            shown_as_loaded: misshown.map(|f| (f * PLANES_PER_FRAME) as u64),
-        };
-        self.link.display_s += frames as f64 / info.refresh_hz;
+        self.report = presented.report();
+        self.link.display_s += presented.frames as f64 / refresh_hz;
         Ok(())
     }
 
