@@ -1,9 +1,11 @@
-//! Test support shared by the network-DAQ kits: the same 32×32 acquisition through the real
-//! drivers and through the simulated pair, compared within the DAQ's quantisation.
+//! Test support shared by the kits: the noiseless bench, an engine run that retries, the
+//! measurements' bits, and (for the network-DAQ kits) the same 32×32 acquisition through the
+//! real drivers and through the simulated pair, compared within the DAQ's quantisation.
 
-use onepix_acquire::{Engine, EngineOptions, Plan, RunState, RunStore};
+use onepix_acquire::{Engine, EngineOptions, ErrorPolicy, Plan, RunOutcome, RunState, RunStore};
 use onepix_core::{Detector, Modulator};
 use onepix_sim::{BenchConfig, Fidelity, OpticalBench, Scene};
+use std::time::Duration;
 
 /// The noiseless bench on the logo phantom at N×N.
 pub(crate) fn noiseless_bench(n: usize) -> BenchConfig {
@@ -13,6 +15,37 @@ pub(crate) fn noiseless_bench(n: usize) -> BenchConfig {
     );
     config.fidelity = Fidelity::Noiseless;
     config
+}
+
+/// `plan` through the engine on `modulator` + `detector`, an attempt retried up to 50 times (a
+/// glitched display path needs retries), with no previews.
+pub(crate) fn run_retrying(
+    modulator: Box<dyn Modulator>,
+    detector: Box<dyn Detector>,
+    plan: &Plan,
+    store: &RunStore,
+) -> RunOutcome {
+    let validated = plan
+        .validate(&modulator.describe(), &detector.describe())
+        .unwrap();
+    let options = EngineOptions {
+        policy: ErrorPolicy::Retry { max_attempts: 50 },
+        timeout_margin: Duration::from_secs(2),
+        preview_interval: None,
+        ..EngineOptions::default()
+    };
+    Engine::start(store, validated, modulator, detector, options)
+        .unwrap()
+        .join()
+        .unwrap()
+}
+
+/// The measurements' bits, for comparing two runs bit for bit.
+pub(crate) fn measurement_bits(o: &RunOutcome) -> Vec<[u64; 2]> {
+    o.measurements
+        .iter()
+        .map(|r| [r[0].to_bits(), r[1].to_bits()])
+        .collect()
 }
 
 /// An N×N differential plan through `modulator` + `detector` (measuring volts through a TIA

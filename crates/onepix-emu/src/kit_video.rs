@@ -77,23 +77,10 @@ impl EmulatedVideoKit {
 mod tests {
     use super::*;
     use crate::kit::EmulatedKit;
-    use onepix_acquire::{
-        Engine, EngineOptions, ErrorPolicy, Plan, RunOutcome, RunState, RunStore,
-    };
-    use onepix_core::{Detector, Modulator, Pattern, Polarity};
+    use crate::kit_testing::{measurement_bits as bits, noiseless_bench, run_retrying as run};
+    use onepix_acquire::{Plan, RunState, RunStore};
+    use onepix_core::{Modulator, Pattern, Polarity};
     use onepix_display::Glitch;
-    use onepix_physics::DetectorSpec;
-    use onepix_sim::{Fidelity, Scene};
-    use std::time::Duration;
-
-    fn noiseless_bench(size: usize) -> BenchConfig {
-        let mut config = BenchConfig::new(
-            Scene::phantom("logo", size).unwrap(),
-            DetectorSpec::builtin("det36a").unwrap(),
-        );
-        config.fidelity = Fidelity::Noiseless;
-        config
-    }
 
     /// A plan whose 24 patterns fill one 60 Hz refresh: 600 µs + 90 µs, 24 × 690 µs = 16.56 ms.
     fn video_plan(n: usize) -> Plan {
@@ -101,34 +88,6 @@ mod tests {
         plan.exposure_s = 600e-6;
         plan.dark_time_s = 90e-6;
         plan
-    }
-
-    fn run(
-        modulator: Box<dyn Modulator>,
-        detector: Box<dyn Detector>,
-        plan: &Plan,
-        store: &RunStore,
-    ) -> RunOutcome {
-        let validated = plan
-            .validate(&modulator.describe(), &detector.describe())
-            .unwrap();
-        let options = EngineOptions {
-            policy: ErrorPolicy::Retry { max_attempts: 50 },
-            timeout_margin: Duration::from_secs(2),
-            preview_interval: None,
-            ..EngineOptions::default()
-        };
-        Engine::start(store, validated, modulator, detector, options)
-            .unwrap()
-            .join()
-            .unwrap()
-    }
-
-    fn bits(o: &RunOutcome) -> Vec<[u64; 2]> {
-        o.measurements
-            .iter()
-            .map(|r| [r[0].to_bits(), r[1].to_bits()])
-            .collect()
     }
 
     /// The demonstration: 64×64 differential in video mode. Every frame the emulated
@@ -270,10 +229,14 @@ mod tests {
         );
     }
 
-    /// A frame the display path repeats, and one it drops: the frame counter gives both away,
-    /// the patterns from there on are measured again, and the image is the clean run's.
+    /// A frame the display path repeats, one it drops, and a VSYNC while the start command is
+    /// in flight: the frame counter gives the first two away, and the output's refresh count,
+    /// read before and after the start, the third (frame 0 is already on the output, so the
+    /// controller takes it whichever VSYNC it starts on, but it may take it twice). The
+    /// patterns the driver cannot vouch for are measured again, and the image is the clean
+    /// run's.
     #[test]
-    fn dropped_and_repeated_frames_are_detected_and_reshown() {
+    fn dropped_and_repeated_frames_and_a_vsync_during_the_start_are_reshown() {
         let n = 16;
         let plan = video_plan(n);
         let dir = tempfile::tempdir().unwrap();
@@ -293,9 +256,12 @@ mod tests {
             &store,
         );
         assert_eq!(clean.state(), RunState::Completed, "{:?}", clean.error);
+        // Present 1 is the set-up's black frame; each start reads the refresh count before
+        // frame 0, before the start command and after it, so read 3 follows the first start.
         for glitch in [
             Glitch::Repeat { presented: 6 },
             Glitch::Drop { presented: 13 },
+            Glitch::RefreshBeforeRead { read: 3 },
         ] {
             let mut kit = EmulatedVideoKit::open(noiseless_bench(n), options.clone()).unwrap();
             kit.modulator.output_mut().inject(glitch);
@@ -316,62 +282,16 @@ mod tests {
             assert!(c.patterns_reshown > 0, "{glitch:?}: {c:?}");
             assert_eq!(bits(&out), bits(&clean), "{glitch:?}");
             // The controller really did show other patterns than the plan's in that run.
-            assert!(dmd.lock().handler.shown().len() > 2 * n * n, "{glitch:?}");
+            let shown = dmd.lock().handler.shown().to_vec();
+            assert!(shown.len() > 2 * n * n, "{glitch:?}");
+            if let Glitch::RefreshBeforeRead { .. } = glitch {
+                // It took frame 0 at the VSYNC during the start and again at the next: its
+                // second 24 patterns were frame 0's planes, not the plan's patterns 24..48.
+                let masks = |k: std::ops::Range<usize>| {
+                    shown[k].iter().map(|s| s.mask.clone()).collect::<Vec<_>>()
+                };
+                assert_eq!(masks(0..24), masks(24..48));
+            }
         }
-    }
-
-    /// A VSYNC while the start command is in flight (the output's refresh count differs before
-    /// and after it): frame 0 is already on the output, so the controller takes it whichever
-    /// VSYNC it starts on, but it may take it twice; the driver vouches only for frame 0, the
-    /// rest is measured again, and the image is the clean run's.
-    #[test]
-    fn a_vsync_during_the_start_command_shows_frame_0_and_vouches_for_nothing_after() {
-        let n = 16;
-        let plan = video_plan(n);
-        let dir = tempfile::tempdir().unwrap();
-        let store = RunStore::open(dir.path()).unwrap();
-        let options = VideoKitOptions {
-            video: VideoConfig {
-                frames_per_batch: 8,
-                ..VideoConfig::default()
-            },
-            ..VideoKitOptions::default()
-        };
-        let clean_kit = EmulatedVideoKit::open(noiseless_bench(n), options.clone()).unwrap();
-        let clean = run(
-            Box::new(clean_kit.modulator),
-            Box::new(clean_kit.detector),
-            &plan,
-            &store,
-        );
-        assert_eq!(clean.state(), RunState::Completed, "{:?}", clean.error);
-        assert_eq!(clean.record.counts.patterns_reshown, 0);
-        let mut kit = EmulatedVideoKit::open(noiseless_bench(n), options).unwrap();
-        // Each start reads the count before frame 0, before the start command and after it:
-        // the third read is the one after the first batch's start.
-        kit.modulator
-            .output_mut()
-            .inject(Glitch::RefreshBeforeRead { read: 3 });
-        let dmd = kit.dmd.clone();
-        let out = run(
-            Box::new(kit.modulator),
-            Box::new(kit.detector),
-            &plan,
-            &store,
-        );
-        assert_eq!(out.state(), RunState::Completed, "{:?}", out.error);
-        let c = &out.record.counts;
-        assert!(c.patterns_reshown > 0, "{c:?}");
-        assert_eq!(bits(&out), bits(&clean));
-        // The controller took frame 0 at the injected VSYNC and again at the next: its second
-        // 24 patterns were frame 0's planes, not the plan's patterns 24..48.
-        let shown = dmd.lock().handler.shown().to_vec();
-        let planes = |range: std::ops::Range<usize>| {
-            shown[range]
-                .iter()
-                .map(|s| s.mask.clone())
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(planes(0..24), planes(24..48));
     }
 }

@@ -101,25 +101,11 @@ impl EmulatedDlpc350VideoKit {
 mod tests {
     use super::*;
     use crate::kit::EmulatedKit;
-    use onepix_acquire::{
-        Engine, EngineOptions, ErrorPolicy, Plan, RunOutcome, RunState, RunStore,
-    };
-    use onepix_core::{
-        Detector, Modulator, Pattern, PatternBatch, Polarity, SequenceTiming, TriggerMode,
-    };
+    use crate::kit_testing::{measurement_bits as bits, noiseless_bench, run_retrying as run};
+    use onepix_acquire::{Plan, RunState, RunStore};
+    use onepix_core::{Modulator, Pattern, PatternBatch, Polarity, SequenceTiming, TriggerMode};
     use onepix_display::Glitch;
-    use onepix_physics::DetectorSpec;
-    use onepix_sim::{Fidelity, Scene};
     use std::time::Duration;
-
-    fn noiseless_bench(size: usize) -> BenchConfig {
-        let mut config = BenchConfig::new(
-            Scene::phantom("logo", size).unwrap(),
-            DetectorSpec::builtin("det36a").unwrap(),
-        );
-        config.fidelity = Fidelity::Noiseless;
-        config
-    }
 
     /// 24 patterns in one 60 Hz refresh with the DLPC350's black fill: 460 µs + 230 µs,
     /// 24 × 690 µs = 16.56 ms.
@@ -128,34 +114,6 @@ mod tests {
         plan.exposure_s = 460e-6;
         plan.dark_time_s = 230e-6;
         plan
-    }
-
-    fn run(
-        modulator: Box<dyn Modulator>,
-        detector: Box<dyn Detector>,
-        plan: &Plan,
-        store: &RunStore,
-    ) -> RunOutcome {
-        let validated = plan
-            .validate(&modulator.describe(), &detector.describe())
-            .unwrap();
-        let options = EngineOptions {
-            policy: ErrorPolicy::Retry { max_attempts: 50 },
-            timeout_margin: Duration::from_secs(2),
-            preview_interval: None,
-            ..EngineOptions::default()
-        };
-        Engine::start(store, validated, modulator, detector, options)
-            .unwrap()
-            .join()
-            .unwrap()
-    }
-
-    fn bits(o: &RunOutcome) -> Vec<[u64; 2]> {
-        o.measurements
-            .iter()
-            .map(|r| [r[0].to_bits(), r[1].to_bits()])
-            .collect()
     }
 
     /// Issue 18 item 4's demonstration: 64×64 differential through the engine on the emulated

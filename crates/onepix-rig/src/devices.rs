@@ -444,17 +444,8 @@ fn open_emulated_kit(
         return open_emulated_video_kit(config, bench, options);
     }
     let kit = EmulatedKit::open(bench, options).map_err(|e| invalid("modulator", e))?;
-    if let Some(command) = m.nack_command {
-        kit.dmd.inject(Fault::Nack {
-            command,
-            code: m.nack_code.unwrap_or(1),
-        });
-    }
-    if let Some(command) = m.stall_command {
-        kit.dmd.inject(Fault::Stall { command });
-    }
-    if let Some(reports) = m.disconnect_after {
-        kit.dmd.inject(Fault::DisconnectAfter { reports });
+    for fault in emulation_faults(&m) {
+        kit.dmd.inject(fault);
     }
     let EmulatedKit {
         modulator,
@@ -471,6 +462,24 @@ fn open_emulated_kit(
         ),
         keep_alive: Some(Box::new((dmd, daq))),
     })
+}
+
+/// The faults `[modulator.emulation]` asks the emulated controller to show.
+fn emulation_faults(e: &ModulatorEmulation) -> Vec<Fault> {
+    let mut faults = Vec::new();
+    if let Some(command) = e.nack_command {
+        faults.push(Fault::Nack {
+            command,
+            code: e.nack_code.unwrap_or(1),
+        });
+    }
+    if let Some(command) = e.stall_command {
+        faults.push(Fault::Stall { command });
+    }
+    if let Some(reports) = e.disconnect_after {
+        faults.push(Fault::DisconnectAfter { reports });
+    }
+    faults
 }
 
 /// `[modulator.video]` as the driver's video settings.
@@ -603,18 +612,8 @@ fn open_emulated_dlpc350_video_kit(
         refresh_hz,
     };
     let kit = EmulatedDlpc350VideoKit::open(bench, options).map_err(|e| invalid("modulator", e))?;
-    let e = m.emulation;
-    if let Some(command) = e.nack_command {
-        kit.dmd.inject_fault(Fault::Nack {
-            command,
-            code: e.nack_code.unwrap_or(1),
-        });
-    }
-    if let Some(command) = e.stall_command {
-        kit.dmd.inject_fault(Fault::Stall { command });
-    }
-    if let Some(reports) = e.disconnect_after {
-        kit.dmd.inject_fault(Fault::DisconnectAfter { reports });
+    for fault in emulation_faults(&m.emulation) {
+        kit.dmd.inject_fault(fault);
     }
     let EmulatedDlpc350VideoKit {
         modulator,
