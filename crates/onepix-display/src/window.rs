@@ -372,5 +372,14 @@ mod tests {
         }
         assert_eq!(out.presented, 3);
         assert!(out.info().refresh_hz > 1.0, "{:?}", out.info());
+        // The live count is read without waiting for a refresh, and never goes back.
+        let now = out.refresh_now().unwrap();
+        assert!(
+            now >= last,
+            "refresh_now {now} after the last frame's {last}"
+        );
+        let held = out.hold(2).unwrap();
+        assert!(held >= now + 2, "held to {held} from {now}");
+        assert!(out.refresh_now().unwrap() >= held);
     }
 }
