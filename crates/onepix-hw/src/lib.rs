@@ -18,6 +18,7 @@ pub mod dlpc900;
 pub mod erle;
 pub mod error;
 pub mod protocol;
+mod timing;
 pub mod transport;
 pub mod video;
 

@@ -183,17 +183,9 @@ impl<T, O: FrameOutput> std::fmt::Debug for Dlpc350Video<T, O> {
     }
 }
 
-/// Microseconds of `seconds`, in `min_us..=MAX_TIME_US`.
+/// Whole microseconds of `seconds`, in `min_us..=MAX_TIME_US`.
 fn to_us(field: &'static str, seconds: f64, min_us: u32) -> Result<u32, DlpcError> {
-    let us = (seconds * 1e6).round();
-    if !(us.is_finite() && us >= f64::from(min_us) && us <= f64::from(MAX_TIME_US)) {
-        return Err(DlpcError::invalid(
-            field,
-            format!("{seconds} s"),
-            format!("{min_us} µs ..= {MAX_TIME_US} µs"),
-        ));
-    }
-    Ok(us as u32)
+    crate::timing::whole_us(field, seconds, min_us, MAX_TIME_US)
 }
 
 impl<T: HidTransport, O: FrameOutput> Dlpc350Video<T, O> {

@@ -242,16 +242,9 @@ impl Dlpc900<HidapiTransport> {
     }
 }
 
+/// Whole microseconds of `seconds`, in `min_us..=MAX_TIME_US` (the LUT's 24-bit fields).
 fn to_us(field: &'static str, seconds: f64, min_us: u32) -> Result<u32, DlpcError> {
-    let us = (seconds * 1e6).round();
-    if !(us.is_finite() && us >= f64::from(min_us) && us <= f64::from(MAX_TIME_US)) {
-        return Err(DlpcError::invalid(
-            field,
-            format!("{seconds} s"),
-            format!("{min_us} µs ..= {MAX_TIME_US} µs"),
-        ));
-    }
-    Ok(us as u32)
+    crate::timing::whole_us(field, seconds, min_us, MAX_TIME_US)
 }
 
 impl<T: HidTransport> Dlpc900<T> {
