@@ -677,16 +677,7 @@ impl<D: KmsDevice> FrameOutput for KmsOutput<D> {
     }
 
     fn present(&mut self, frame: &Frame) -> Result<FrameStamp, DisplayError> {
-        let (w, h) = (self.info.width, self.info.height);
-        if (frame.width(), frame.height()) != (w, h) {
-            return Err(DisplayError::Size {
-                output: self.info.name.clone(),
-                width: w,
-                height: h,
-                got_width: frame.width(),
-                got_height: frame.height(),
-            });
-        }
+        self.info.check_size(frame)?;
         self.check_connected()?;
         // The back buffer is not scanned out: its flip away completed before the last
         // present returned.

@@ -107,15 +107,7 @@ impl FrameOutput for MemoryOutput {
     }
 
     fn present(&mut self, frame: &Frame) -> Result<FrameStamp, DisplayError> {
-        if (frame.width(), frame.height()) != (self.info.width, self.info.height) {
-            return Err(DisplayError::Size {
-                output: self.info.name.clone(),
-                width: self.info.width,
-                height: self.info.height,
-                got_width: frame.width(),
-                got_height: frame.height(),
-            });
-        }
+        self.info.check_size(frame)?;
         self.presented += 1;
         let n = self.presented;
         if self.glitches.contains(&Glitch::Drop { presented: n }) {

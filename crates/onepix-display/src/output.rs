@@ -55,6 +55,20 @@ impl OutputInfo {
     pub fn frame_period_s(&self) -> f64 {
         1.0 / self.refresh_hz
     }
+
+    /// A frame this output can show: exactly its size, or [`DisplayError::Size`].
+    pub fn check_size(&self, frame: &Frame) -> Result<(), DisplayError> {
+        if (frame.width(), frame.height()) == (self.width, self.height) {
+            return Ok(());
+        }
+        Err(DisplayError::Size {
+            output: self.name.clone(),
+            width: self.width,
+            height: self.height,
+            got_width: frame.width(),
+            got_height: frame.height(),
+        })
+    }
 }
 
 /// When a presented frame was shown, by the output's frame counter.

@@ -212,16 +212,8 @@ impl FrameOutput for WindowOutput {
     }
 
     fn present(&mut self, frame: &Frame) -> Result<FrameStamp, DisplayError> {
+        self.info.check_size(frame)?;
         let (w, h) = (self.info.width, self.info.height);
-        if (frame.width(), frame.height()) != (w, h) {
-            return Err(DisplayError::Size {
-                output: self.info.name.clone(),
-                width: w,
-                height: h,
-                got_width: frame.width(),
-                got_height: frame.height(),
-            });
-        }
         let name = self.info.name.clone();
         // Strips within the server's request limit.
         let row_bytes = w * 4;

@@ -453,15 +453,30 @@ fn open_emulated_kit(
         dmd,
         daq,
     } = kit;
-    Ok(Devices {
-        modulator: Box::new(modulator),
-        detector: Box::new(detector),
-        description: format!(
-            "DLPC900 driver + serial DAQ driver on the emulated kit ({}, {})",
-            config.bench.fidelity, config.bench.scene
-        ),
-        keep_alive: Some(Box::new((dmd, daq))),
-    })
+    Ok(emulated_devices(
+        Box::new(modulator),
+        Box::new(detector),
+        Box::new((dmd, daq)),
+        "DLPC900 driver + serial DAQ driver on the emulated kit".to_string(),
+        config,
+    ))
+}
+
+/// An emulated kit's drivers as the rig's devices: `emulators` (the devices behind the
+/// drivers) kept running beside them, described as `what` on the configured bench.
+fn emulated_devices(
+    modulator: Box<dyn Modulator>,
+    detector: Box<dyn Detector>,
+    emulators: Box<dyn std::any::Any + Send>,
+    what: String,
+    config: &Config,
+) -> Devices {
+    Devices {
+        modulator,
+        detector,
+        description: format!("{what} ({}, {})", config.bench.fidelity, config.bench.scene),
+        keep_alive: Some(emulators),
+    }
 }
 
 /// The faults `[modulator.emulation]` asks the emulated controller to show.
@@ -529,15 +544,13 @@ fn open_emulated_video_kit(
         dmd,
         daq,
     } = kit;
-    Ok(Devices {
-        modulator: Box::new(modulator),
-        detector: Box::new(detector),
-        description: format!(
-            "DLPC900 driver in video-pattern mode (emulated {refresh_hz} Hz output) + serial DAQ driver on the emulated kit ({}, {})",
-            config.bench.fidelity, config.bench.scene
-        ),
-        keep_alive: Some(Box::new((dmd, daq))),
-    })
+    Ok(emulated_devices(
+        Box::new(modulator),
+        Box::new(detector),
+        Box::new((dmd, daq)),
+        format!("DLPC900 driver in video-pattern mode (emulated {refresh_hz} Hz output) + serial DAQ driver on the emulated kit"),
+        config,
+    ))
 }
 
 /// The DLPC350 video-pattern settings `[modulator]` and `[modulator.video]` ask for; the
@@ -621,15 +634,13 @@ fn open_emulated_dlpc350_video_kit(
         dmd,
         daq,
     } = kit;
-    Ok(Devices {
-        modulator: Box::new(modulator),
-        detector: Box::new(detector),
-        description: format!(
-            "DLPC350 driver in video-pattern mode (emulated {refresh_hz} Hz output) + serial DAQ driver on the emulated LightCrafter 4500 kit ({}, {})",
-            config.bench.fidelity, config.bench.scene
-        ),
-        keep_alive: Some(Box::new((dmd, daq))),
-    })
+    Ok(emulated_devices(
+        Box::new(modulator),
+        Box::new(detector),
+        Box::new((dmd, daq)),
+        format!("DLPC350 driver in video-pattern mode (emulated {refresh_hz} Hz output) + serial DAQ driver on the emulated LightCrafter 4500 kit"),
+        config,
+    ))
 }
 
 /// The link model `[modulator.emulation]` asks for between the driver and the emulated
