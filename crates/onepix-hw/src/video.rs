@@ -48,6 +48,9 @@ pub struct Presented {
     pub first_misshown: Option<usize>,
     /// A refresh went by while the start command was in flight.
     pub vsync_during_start: bool,
+    /// Refreshes the output spent on the batch, from frame 0's to the last one the controller
+    /// saw: the batch's display time is this over the refresh rate.
+    pub refreshes: u64,
 }
 
 impl Presented {
@@ -85,12 +88,13 @@ pub fn start_and_present<O: FrameOutput>(
     let frames = patterns.len().div_ceil(PLANES_PER_FRAME);
     let mut chunks = patterns.chunks(PLANES_PER_FRAME);
     let mut stamps = Vec::with_capacity(frames);
-    let first = match chunks.next() {
+    let (first, before_frame_0) = match chunks.next() {
         Some(chunk) => {
             render(chunk, frame).map_err(placement)?;
-            Some(present_until_out(output, frame).map_err(display)?)
+            let (before, stamp) = present_until_out(output, frame).map_err(display)?;
+            (Some(stamp), Some(before))
         }
-        None => None,
+        None => (None, None),
     };
     let before = output.refresh_now().map_err(display)?;
     start()?;
@@ -109,10 +113,14 @@ pub fn start_and_present<O: FrameOutput>(
         render(chunk, frame).map_err(placement)?;
         stamps.push(output.present(frame).map_err(display)?);
     }
-    let seen = stamps.last().map_or(base, |s| s.refresh) - base;
-    if seen < frames as u64 {
-        output.hold(frames as u64 - seen).map_err(display)?;
-    }
+    let last = stamps.last().map_or(base, |s| s.refresh);
+    let end = if last - base < frames as u64 {
+        output
+            .hold(frames as u64 - (last - base))
+            .map_err(display)?
+    } else {
+        last
+    };
     let unvouched = (vsync_during_start && frames > 1).then_some(1);
     let first_misshown = match (first_misshown(base, &stamps), unvouched) {
         (Some(f), Some(u)) => Some(f.min(u)),
@@ -122,23 +130,25 @@ pub fn start_and_present<O: FrameOutput>(
         frames,
         first_misshown,
         vsync_during_start,
+        refreshes: end - before_frame_0.unwrap_or(end),
     })
 }
 
 /// Present `frame` until a refresh has shown it: a frame dropped before any refresh showed it
 /// is not on the output, and frame 0 must be there when the sequence starts. A few attempts,
 /// then the output is reported as failing.
+/// Returns the refresh count before the present that showed it, and its stamp.
 fn present_until_out<O: FrameOutput>(
     output: &mut O,
     frame: &Frame,
-) -> Result<FrameStamp, DisplayError> {
+) -> Result<(u64, FrameStamp), DisplayError> {
     const ATTEMPTS: usize = 3;
     let mut last = None;
     for _ in 0..ATTEMPTS {
         let before = output.refresh_now()?;
         let stamp = output.present(frame)?;
         if stamp.refresh > before {
-            return Ok(stamp);
+            return Ok((before, stamp));
         }
         last = Some(stamp);
     }
@@ -222,6 +232,13 @@ mod tests {
             .unwrap();
             assert_eq!(p.frames, 3);
             assert_eq!(p.vsync_during_start, vsync, "{glitch:?}");
+            // Frame 0's refresh, the controller's first, frames 1 and 2; plus the extra refresh
+            // a repeat or a VSYNC during the start costs (a dropped frame 0 took no refresh).
+            let extra = u64::from(matches!(
+                glitch,
+                Some(Glitch::Repeat { .. } | Glitch::RefreshBeforeRead { .. })
+            ));
+            assert_eq!(p.refreshes, 4 + extra, "{glitch:?}");
             assert_eq!(p.report().shown_as_loaded, expected, "{glitch:?}");
             // Frame 0 was on the output when the controller was started.
             let at_start = on_output_at_start.lock().unwrap().clone();

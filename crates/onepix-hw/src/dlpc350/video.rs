@@ -492,7 +492,7 @@ impl<T: HidTransport, O: FrameOutput> Dlpc350Video<T, O> {
             self.runs_misshown += 1;
         }
         self.report = presented.report();
-        self.link.display_s += presented.frames as f64 / refresh_hz;
+        self.link.display_s += presented.refreshes as f64 / refresh_hz;
         Ok(())
     }
 }
